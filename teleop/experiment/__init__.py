@@ -1,0 +1,1 @@
+"""Scenarios, the in-process closed loop, metrics, figures and recordings."""
