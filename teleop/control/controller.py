@@ -1,0 +1,188 @@
+"""The operator-side delay-adaptive predictor controller: (18), (20), (33)-(34), (92).
+
+Each tick at time t, given the measured X(t):
+
+1. estimator (when adapting): replay the last β seconds from the measured X(t − β) under
+   U(s − D̂) and take one step of the normalized, projected gradient law (33)-(34);
+2. predictor: X(t + D̂) from X(t) and the held inputs sent during [t − D̂, t), eq. (18);
+3. control law (20): U(t) = κ(Z(t + D̂), X_R(t + D̂)), with κ the feedback linearization (92);
+4. the command, saturated at the effort limits as the actuator will saturate it, enters the
+   held-input history.
+
+The class owns the controller's state (the history of sent commands and of measured states,
+and D̂); the math lives in the pure functions it calls. No I/O, no clock: time is an argument.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.control.estimator import (
+    EstimatorConfig,
+    normalized_gradient_step,
+    project_update,
+    replay_with_sensitivity,
+)
+from teleop.control.feedback_linearization import kappa
+from teleop.control.history import HeldInputHistory
+from teleop.control.predictor import predict
+from teleop.errors import ConfigError
+from teleop.robot.arm import NQ, ArmModel
+from teleop.trajectory import JointTrajectory
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Parameters of the operator-side controller.
+
+    Attributes:
+        rate_hz: Command rate; the period is the zero-order-hold interval, in [Hz].
+        k1: Gain k1 of (92), in [1/s].
+        k2: Gain k2 of (92), in [1/s].
+        initial_estimate_s: D̂(0), in [s]; must lie in [d_min_s, d_max_s].
+        adapt: Whether D̂ adapts by (33); if not, D̂ stays at ``initial_estimate_s``.
+        use_predictor: If false, κ acts on the current state (no prediction, no adaptation).
+        predictor_max_step_s: Longest RK4 step of the predictor, in [s].
+        estimator: Parameters of the delay update law.
+    """
+
+    rate_hz: float = 100.0
+    k1: float = 5.0
+    k2: float = 5.0
+    initial_estimate_s: float = 0.0
+    adapt: bool = True
+    use_predictor: bool = True
+    predictor_max_step_s: float = 0.01
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ConfigError("rate_hz", self.rate_hz, "must be finite and > 0")
+        for name in ("k1", "k2"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be finite and > 0")
+        est = self.estimator
+        if not (est.d_min_s <= self.initial_estimate_s <= est.d_max_s):
+            raise ConfigError(
+                "initial_estimate_s",
+                self.initial_estimate_s,
+                f"must lie in [d_min_s, d_max_s] = [{est.d_min_s}, {est.d_max_s}]",
+            )
+        if not (np.isfinite(self.predictor_max_step_s) and self.predictor_max_step_s > 0):
+            raise ConfigError("predictor_max_step_s", self.predictor_max_step_s, "must be > 0")
+
+    @property
+    def period_s(self) -> float:
+        """The command period 1 / rate, in [s]."""
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One tick's result.
+
+    Attributes:
+        tau_cmd: κ's torque before saturation, (7,), in [N·m].
+        tau_sent: The command sent: ``tau_cmd`` clamped to the effort limits, (7,), in [N·m].
+        delay_estimate_s: D̂ used for this tick's prediction, in [s].
+        prediction_error: |X_P(1, t, D̂) − X(t)| of the replay (0 when not adapting).
+        x_pred: The predicted state X(t + D̂), (14,).
+    """
+
+    tau_cmd: np.ndarray
+    tau_sent: np.ndarray
+    delay_estimate_s: float
+    prediction_error: float
+    x_pred: np.ndarray
+
+
+class DelayAdaptiveController:
+    """The controller of the paper, with the two baselines as configurations.
+
+    Args:
+        arm: The arm model.
+        trajectory: The reference; its lead-in should equal the initial estimate (§VII).
+        config: Controller parameters.
+        initial_u: The input in force before the first command (the gravity-holding torque at
+            the initial pose, the same signal the plant holds, findings.md §7), (7,), [N·m].
+    """
+
+    def __init__(
+        self,
+        arm: ArmModel,
+        trajectory: JointTrajectory,
+        config: ControllerConfig,
+        initial_u: np.ndarray,
+    ) -> None:
+        self.arm = arm
+        self.trajectory = trajectory
+        self.config = config
+        est = config.estimator
+        keep = est.d_max_s + est.beta_s + (est.fd_step_s or config.period_s) + 2 * config.period_s
+        self.history = HeldInputHistory(initial_u, keep_s=keep)
+        self._state_t: list[float] = []
+        self._state_x: list[np.ndarray] = []
+        self._keep_s = keep
+        self.delay_estimate_s = float(config.initial_estimate_s)
+        self._last_t: float | None = None
+
+    def _remember_state(self, t_s: float, x: np.ndarray) -> None:
+        self._state_t.append(t_s)
+        self._state_x.append(x)
+        if len(self._state_t) > 256 and t_s - self._state_t[128] > self._keep_s:
+            del self._state_t[:128]
+            del self._state_x[:128]
+
+    def _adapt(self, t_s: float, x: np.ndarray) -> float:
+        """One step of (33)-(34); returns the replay error |X_P − X(t)|."""
+        cfg, est = self.config, self.config.estimator
+        # X(t − β): the stored sample closest to t − β at or after it (β_eff ≤ β early on).
+        i = bisect_left(self._state_t, t_s - est.beta_s - 1e-9)
+        if i >= len(self._state_t) - 1:
+            return 0.0
+        t0, x0 = self._state_t[i], self._state_x[i]
+        res = replay_with_sensitivity(
+            self.arm,
+            x0,
+            t0,
+            t_s,
+            self.delay_estimate_s,
+            self.history,
+            est,
+            est.fd_step_s or cfg.period_s,
+        )
+        rho = normalized_gradient_step(res.x_end, x, res.sensitivity)
+        dt = cfg.period_s if self._last_t is None else t_s - self._last_t
+        self.delay_estimate_s = project_update(
+            self.delay_estimate_s, rho, est.gamma, dt, est.d_min_s, est.d_max_s
+        )
+        return float(np.linalg.norm(res.x_end - x))
+
+    def step(self, t_s: float, x: np.ndarray) -> ControlOutput:
+        """Compute the command for time ``t_s`` from the measured state ``x`` = [q, q̇] (14,)."""
+        cfg = self.config
+        x = np.array(x, dtype=float)
+        if self._last_t is not None and not t_s > self._last_t:
+            raise ValueError(f"tick time {t_s} does not follow {self._last_t}")
+        self._remember_state(t_s, x)
+        err = 0.0
+        if cfg.use_predictor and cfg.adapt:
+            err = self._adapt(t_s, x)
+        horizon = self.delay_estimate_s if cfg.use_predictor else 0.0
+        x_pred = predict(self.arm, x, t_s, horizon, self.history, cfg.predictor_max_step_s)
+        q_r, qd_r, qdd_r = self.trajectory.sample(t_s + horizon)
+        tau = kappa(self.arm, x_pred, q_r, qd_r, qdd_r, cfg.k1, cfg.k2)
+        lim = self.arm.effort_limit_Nm
+        sent = np.clip(tau, -lim, lim) if np.all(np.isfinite(tau)) else self.history.value(t_s)
+        self.history.append(t_s, sent)
+        self._last_t = t_s
+        return ControlOutput(tau, sent, horizon if cfg.use_predictor else 0.0, err, x_pred)
+
+
+def gravity_hold(arm: ArmModel, q: np.ndarray) -> np.ndarray:
+    """The torque that holds the arm at rest at q: G(q) (damping is zero at rest), (7,)."""
+    return arm.gravity(np.asarray(q, dtype=float)[:NQ])

@@ -1,0 +1,101 @@
+"""The held input signal: commands U_k issued at t_k, each held until the next (zero-order hold).
+
+The predictor (18) and the replay (21) both integrate the arm under this signal shifted by the
+delay estimate, U(s − D̂); the actuator holds each command the same way, so predictor, replay and
+plant agree exactly when D̂ = D (findings.md §2-3). Before the first command the signal is the
+initial input (the gravity-holding torque at the initial pose, findings.md §7).
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+from dataclasses import dataclass
+
+import numpy as np
+
+# Breakpoints closer than this are merged: it keeps float round-off in k/rate + D̂ from creating
+# zero-length integration steps without moving any breakpoint by a physically meaningful amount.
+BREAKPOINT_TOL_S = 1e-12
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A piece of the shifted held signal: ``u`` acts on [start_s, end_s).
+
+    Attributes:
+        start_s: Start of the piece, in [s].
+        end_s: End of the piece, in [s].
+        u: The held input on the piece, shape (7,), in [N·m].
+    """
+
+    start_s: float
+    end_s: float
+    u: np.ndarray
+
+
+class HeldInputHistory:
+    """A growing record of held commands, pruned to a bounded look-back.
+
+    Args:
+        initial_u: The input in force before the first command, shape (7,), in [N·m].
+        keep_s: How far back from the newest command the record must reach, in [s]; older
+            commands are pruned (one command before the window is always kept).
+    """
+
+    def __init__(self, initial_u: np.ndarray, keep_s: float) -> None:
+        self._initial = np.array(initial_u, dtype=float)
+        self._keep_s = float(keep_s)
+        self._times: list[float] = []
+        self._values: list[np.ndarray] = []
+
+    @property
+    def initial_u(self) -> np.ndarray:
+        """The input before the first command, (7,), in [N·m]."""
+        return self._initial.copy()
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def append(self, t_s: float, u: np.ndarray) -> None:
+        """Record that ``u`` is held from ``t_s`` on; times must increase strictly."""
+        if self._times and not t_s > self._times[-1]:
+            raise ValueError(f"command time {t_s} does not follow {self._times[-1]}")
+        self._times.append(float(t_s))
+        self._values.append(np.array(u, dtype=float))
+        if len(self._times) > 64 and self._times[-1] - self._times[32] > self._keep_s:
+            # Drop in blocks so pruning costs O(1) amortized.
+            cut = bisect_right(self._times, self._times[-1] - self._keep_s) - 1
+            if cut > 0:
+                del self._times[:cut]
+                del self._values[:cut]
+
+    def value(self, r_s: float) -> np.ndarray:
+        """U(r): the command in force at time ``r_s``, (7,), in [N·m]."""
+        i = bisect_right(self._times, r_s + BREAKPOINT_TOL_S) - 1
+        return self._initial if i < 0 else self._values[i]
+
+    def segments(self, a_s: float, b_s: float, shift_s: float) -> list[Segment]:
+        """Split [a, b] into pieces on which s ↦ U(s − shift) is constant.
+
+        Args:
+            a_s: Start of the window, in [s].
+            b_s: End of the window (b ≥ a), in [s].
+            shift_s: The shift D̂ ≥ 0, in [s].
+
+        Returns:
+            Consecutive segments covering [a, b]; empty if b − a is below the tolerance.
+        """
+        out: list[Segment] = []
+        if b_s - a_s <= BREAKPOINT_TOL_S:
+            return out
+        r0, r1 = a_s - shift_s, b_s - shift_s
+        i = bisect_right(self._times, r0 + BREAKPOINT_TOL_S) - 1
+        start, u = a_s, (self._initial if i < 0 else self._values[i])
+        j = i + 1
+        while j < len(self._times) and self._times[j] < r1 - BREAKPOINT_TOL_S:
+            s = self._times[j] + shift_s
+            out.append(Segment(start, s, u))
+            start, u = s, self._values[j]
+            j += 1
+        out.append(Segment(start, b_s, u))
+        return out

@@ -1,0 +1,40 @@
+"""The state predictor p̂(1, t) = X(t + D̂), eq. (18), under the held input history."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from teleop.control.history import HeldInputHistory
+from teleop.control.integrate import integrate_held
+from teleop.robot.arm import ArmModel
+
+
+def predict(
+    arm: ArmModel,
+    x: np.ndarray,
+    t_s: float,
+    horizon_s: float,
+    history: HeldInputHistory,
+    max_step_s: float,
+) -> np.ndarray:
+    """Predict the state ``horizon_s`` ahead, eq. (18).
+
+    Under the estimate D̂ = ``horizon_s`` the inputs that reach the arm during [t, t + D̂] are the
+    commands sent during [t − D̂, t), i.e. the held signal s ↦ U(s − D̂). Each held interval is
+    integrated with its own input; a D̂ that is not a multiple of the command period gives a
+    partial first interval (findings.md §2). Integrating X rather than Z is equivalent, since
+    Z(t + D̂) = X(t + D̂) − X_R(t + D̂) and X_R is known in advance (Assumption 4).
+
+    Args:
+        arm: The arm model.
+        x: Measured state X(t) = [q, q̇], (14,).
+        t_s: Current time t, in [s].
+        horizon_s: The prediction horizon D̂ ≥ 0, in [s].
+        history: Commands sent before t.
+        max_step_s: Longest RK4 step, in [s].
+
+    Returns:
+        X(t + D̂), (14,); ``x`` itself when D̂ = 0.
+    """
+    segments = history.segments(t_s, t_s + horizon_s, horizon_s)
+    return integrate_held(arm, np.array(x, dtype=float), segments, max_step_s)

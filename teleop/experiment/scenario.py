@@ -1,0 +1,82 @@
+"""Scenario settings for a closed-loop run, and the paper's presets (§VII)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from teleop.control.controller import ControllerConfig
+from teleop.control.estimator import EstimatorConfig
+from teleop.errors import ConfigError
+from teleop.sim.plant import PlantConfig
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run.
+
+    Attributes:
+        name: Label used for the output folder.
+        delay_s: The true constant delay D on the command path, in [s].
+        controller: The operator-side controller's parameters (D̂0, adaptation, rate, ...).
+        plant: The physics parameters.
+        duration_s: Simulated length; ``None`` means the trajectory's lead-in + motion, in [s].
+        waypoints_file: Optional file of user waypoints (see :mod:`teleop.experiment.waypoints`).
+        divergence_threshold_rad: |q − q_R| beyond which a run counts as diverged, in [rad].
+    """
+
+    name: str = "custom"
+    delay_s: float = 0.9
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    duration_s: float | None = None
+    waypoints_file: str | None = None
+    divergence_threshold_rad: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.delay_s) and self.delay_s >= 0):
+            raise ConfigError("delay", self.delay_s, "must be finite and >= 0")
+        if self.duration_s is not None and not (
+            np.isfinite(self.duration_s) and self.duration_s > 0
+        ):
+            raise ConfigError("duration", self.duration_s, "must be finite and > 0")
+        if not (np.isfinite(self.divergence_threshold_rad) and self.divergence_threshold_rad > 0):
+            raise ConfigError("divergence_threshold_rad", self.divergence_threshold_rad, "> 0")
+
+
+def _case(name: str, delay_s: float, d0_s: float, adapt: bool) -> Scenario:
+    return Scenario(
+        name=name,
+        delay_s=delay_s,
+        controller=ControllerConfig(initial_estimate_s=d0_s, adapt=adapt),
+    )
+
+
+#: The paper's cases. ``paper-fixed`` is four runs without adaptation, D = 0.9 s (Figs. 2-3).
+PRESETS: dict[str, list[Scenario]] = {
+    "paper-under": [_case("paper-under", 0.9, 0.0, True)],
+    "paper-over": [_case("paper-over", 0.4, 0.9, True)],
+    "paper-fixed": [_case(f"paper-fixed-{d:.2f}", 0.9, d, False) for d in (0.9, 0.85, 0.8, 0.78)],
+}
+
+
+def preset(name: str) -> list[Scenario]:
+    """The scenarios of a named preset; ConfigError for an unknown name."""
+    if name not in PRESETS:
+        raise ConfigError("preset", name, f"unknown; choose one of {sorted(PRESETS)}")
+    return list(PRESETS[name])
+
+
+def with_estimator(s: Scenario, **changes: object) -> Scenario:
+    """A copy of ``s`` with estimator fields changed (validated again)."""
+    est = replace(s.controller.estimator, **changes)
+    return replace(s, controller=replace(s.controller, estimator=est))
+
+
+def with_controller(s: Scenario, **changes: object) -> Scenario:
+    """A copy of ``s`` with controller fields changed (validated again)."""
+    return replace(s, controller=replace(s.controller, **changes))
+
+
+__all__ = ["Scenario", "PRESETS", "preset", "with_estimator", "with_controller", "EstimatorConfig"]

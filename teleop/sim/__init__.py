@@ -1,0 +1,1 @@
+"""The simulated plant and the exact transport delay, in simulated time."""
