@@ -1,0 +1,58 @@
+"""The versioned msgpack wire schema and the Zenoh key expressions.
+
+Usage::
+
+    from teleop.messages import Keys, TorqueCommand, decode, encode
+
+    payload = encode(TorqueCommand(seq=0, t_s=0.0, wall_s=time.time(), tau=tau, state_seq=-1))
+    cmd = decode(payload, expected=TorqueCommand)  # raises DecodeError, and only that
+
+``teleop/messages/SCHEMA.md`` documents every field, type, unit and key for clients that do not
+use this package.
+"""
+
+from teleop.messages.codec import ENCODING, MAX_PAYLOAD_BYTES, SCHEMA_VERSION, decode, encode
+from teleop.messages.fields import NQ
+from teleop.messages.keys import Keys
+from teleop.messages.schema import (
+    CHANNELS,
+    FATES,
+    LINK_OPS,
+    MESSAGE_TYPES,
+    MODES,
+    PLANT_OPS,
+    TAU_SANITY_NM,
+    ControllerTelemetry,
+    JointState,
+    LinkControl,
+    LinkTelemetry,
+    Message,
+    PlantControl,
+    PlantStatus,
+    TorqueCommand,
+)
+
+__all__ = [
+    "CHANNELS",
+    "ENCODING",
+    "FATES",
+    "LINK_OPS",
+    "MAX_PAYLOAD_BYTES",
+    "MESSAGE_TYPES",
+    "MODES",
+    "NQ",
+    "PLANT_OPS",
+    "SCHEMA_VERSION",
+    "TAU_SANITY_NM",
+    "ControllerTelemetry",
+    "JointState",
+    "Keys",
+    "LinkControl",
+    "LinkTelemetry",
+    "Message",
+    "PlantControl",
+    "PlantStatus",
+    "TorqueCommand",
+    "decode",
+    "encode",
+]

@@ -1,0 +1,302 @@
+"""The wire messages: immutable value types that validate themselves on construction.
+
+Every message carries ``seq`` (the sender's counter for that message stream), ``t_s`` (the
+sender's clock: simulated time in lockstep mode, the monotonic clock in realtime mode) and
+``wall_s`` (the sender's Unix wall time). Construction checks types, shapes, finiteness, ranges
+and enums and raises :class:`~teleop.errors.DecodeError` naming the field and the value, so a
+message that exists is valid; :func:`teleop.messages.decode` relies on that.
+
+Values are normalized on construction: integers (``int`` or ``np.integer``, never ``bool``)
+become ``int``, numbers become ``float``, vectors become read-only float64 copies of shape (7,)
+(copy with ``.copy()`` to mutate), and :attr:`LinkControl.settings` becomes a read-only mapping.
+Messages compare equal when they have the same type and the same field values; they are not
+hashable. The fields and their units are listed in ``teleop/messages/SCHEMA.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import ClassVar, Literal
+
+import numpy as np
+
+from teleop.messages import fields as f
+from teleop.messages.fields import SettingValue
+
+MODES: tuple[str, ...] = ("INIT", "ACTIVE", "HOLD", "STOPPED")
+"""Plant modes; the plant server defines the transitions between them."""
+
+CHANNELS: tuple[str, ...] = ("command", "state")
+FATES: tuple[str, ...] = ("delivered", "dropped", "duplicate")
+LINK_OPS: tuple[str, ...] = ("get", "set")
+PLANT_OPS: tuple[str, ...] = ("rearm", "hold", "status")
+
+TAU_SANITY_NM = 1000.0
+"""Largest |tau| a TorqueCommand may carry, in [N·m]; a sanity bound, far above Baxter's effort
+limits (50 / 15 N·m), which the plant enforces by clamping."""
+
+Mode = Literal["INIT", "ACTIVE", "HOLD", "STOPPED"]
+
+
+def _put(msg: object, name: str, value: object) -> None:
+    object.__setattr__(msg, name, value)  # frozen: normalized values are stored once, here
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Message:
+    """Fields every message carries.
+
+    Attributes:
+        seq: The sender's sequence number for this stream, in [0, 2**63).
+        t_s: Sender's clock at sending (simulated or monotonic), finite, >= 0, in [s].
+        wall_s: Sender's Unix wall time at sending, finite, >= 0, in [s].
+    """
+
+    TYPE: ClassVar[str] = ""
+    """The wire type tag."""
+    VECTORS: ClassVar[tuple[str, ...]] = ()
+    """Fields that are float64 vectors of shape (7,), raw bytes on the wire."""
+
+    seq: int
+    t_s: float
+    wall_s: float
+
+    def __post_init__(self) -> None:
+        if type(self) is Message:
+            raise TypeError("Message is abstract: build one of its subclasses")
+        _put(self, "seq", f.seq("seq", self.seq))
+        _put(self, "t_s", f.nonneg("t_s", self.t_s))
+        _put(self, "wall_s", f.nonneg("wall_s", self.wall_s))
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        for field in fields(self):
+            a, b = getattr(self, field.name), getattr(other, field.name)
+            if isinstance(a, np.ndarray):
+                if not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays and mappings
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class JointState(Message):
+    """The plant's measured state (plant -> operator).
+
+    Attributes:
+        q: Joint positions, shape (7,), in [rad].
+        qd: Joint velocities, shape (7,), in [rad/s].
+        tau_applied: Torque acting on the arm when the state was sampled, shape (7,), in [N·m].
+        mode: Plant mode, one of :data:`MODES`.
+        last_cmd_seq: ``seq`` of the last TorqueCommand applied, or -1 if none yet.
+    """
+
+    TYPE: ClassVar[str] = "joint_state"
+    VECTORS: ClassVar[tuple[str, ...]] = ("q", "qd", "tau_applied")
+
+    q: np.ndarray
+    qd: np.ndarray
+    tau_applied: np.ndarray
+    mode: Mode
+    last_cmd_seq: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in self.VECTORS:
+            _put(self, name, f.vector(name, getattr(self, name)))
+        _put(self, "mode", f.choice("mode", self.mode, MODES))
+        _put(self, "last_cmd_seq", f.seq_ref("last_cmd_seq", self.last_cmd_seq))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class TorqueCommand(Message):
+    """A joint torque command (operator -> plant).
+
+    Attributes:
+        tau: Commanded joint torques, shape (7,), finite, every |tau| <= 1000, in [N·m].
+        state_seq: ``seq`` of the JointState the command was computed from, or -1.
+    """
+
+    TYPE: ClassVar[str] = "torque_command"
+    VECTORS: ClassVar[tuple[str, ...]] = ("tau",)
+
+    tau: np.ndarray
+    state_seq: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _put(self, "tau", f.vector("tau", self.tau, bound=TAU_SANITY_NM))
+        _put(self, "state_seq", f.seq_ref("state_seq", self.state_seq))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ControllerTelemetry(Message):
+    """What the operator's controller did on one tick.
+
+    Attributes:
+        delay_estimate_s: The delay estimate D̂, finite, >= 0, in [s].
+        prediction_error: Norm of the predictor's replay mismatch, finite, >= 0.
+        compute_time_s: Wall-clock compute time of the tick, finite, >= 0, in [s].
+        deadline_misses: Ticks that overran their period so far, >= 0.
+        q_ref: Reference positions q_R, shape (7,), in [rad].
+        tau_cmd: Torque commanded on this tick, shape (7,), in [N·m].
+        state_seq: ``seq`` of the JointState the tick used, or -1.
+    """
+
+    TYPE: ClassVar[str] = "controller_telemetry"
+    VECTORS: ClassVar[tuple[str, ...]] = ("q_ref", "tau_cmd")
+
+    delay_estimate_s: float
+    prediction_error: float
+    compute_time_s: float
+    deadline_misses: int
+    q_ref: np.ndarray
+    tau_cmd: np.ndarray
+    state_seq: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("delay_estimate_s", "prediction_error", "compute_time_s"):
+            _put(self, name, f.nonneg(name, getattr(self, name)))
+        _put(self, "deadline_misses", f.integer("deadline_misses", self.deadline_misses, 0))
+        for name in self.VECTORS:
+            _put(self, name, f.vector(name, getattr(self, name)))
+        _put(self, "state_seq", f.seq_ref("state_seq", self.state_seq))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class LinkTelemetry(Message):
+    """The link's record of one message it forwarded, duplicated or dropped.
+
+    Attributes:
+        channel: ``"command"`` or ``"state"``: the path the message took.
+        msg_seq: ``seq`` of the carried message, >= 0.
+        fate: ``"delivered"``, ``"dropped"`` or ``"duplicate"`` (an extra copy).
+        configured_delay_s: The delay the impairment model chose, finite, >= 0, in [s].
+        realized_delay_s: Forwarding time minus receive time, finite, >= 0, in [s]; ``None``
+            (msgpack nil) exactly when ``fate == "dropped"``. NaN is never accepted.
+    """
+
+    TYPE: ClassVar[str] = "link_telemetry"
+
+    channel: Literal["command", "state"]
+    msg_seq: int
+    fate: Literal["delivered", "dropped", "duplicate"]
+    configured_delay_s: float
+    realized_delay_s: float | None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _put(self, "channel", f.choice("channel", self.channel, CHANNELS))
+        _put(self, "msg_seq", f.seq("msg_seq", self.msg_seq))
+        _put(self, "fate", f.choice("fate", self.fate, FATES))
+        _put(self, "configured_delay_s", f.nonneg("configured_delay_s", self.configured_delay_s))
+        if self.fate == "dropped":
+            if self.realized_delay_s is not None:
+                raise f.fail("realized_delay_s", self.realized_delay_s, "must be None if dropped")
+        else:
+            _put(self, "realized_delay_s", f.nonneg("realized_delay_s", self.realized_delay_s))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class LinkControl(Message):
+    """A request to the link's queryable: read or change its impairment settings.
+
+    Attributes:
+        op: ``"get"`` or ``"set"``.
+        settings: Setting name -> bool | int | float | str | list of floats; names are
+            identifiers of <= 64 characters, <= 64 entries, ints fit int64, floats finite,
+            strings <= 4096 characters, lists <= 8192 numbers; the whole payload must also
+            fit :data:`~teleop.messages.codec.MAX_PAYLOAD_BYTES`. Stored read-only, lists as
+            tuples of floats.
+            What the names and values mean is the link's to check.
+    """
+
+    TYPE: ClassVar[str] = "link_control"
+
+    op: Literal["get", "set"]
+    settings: Mapping[str, SettingValue]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _put(self, "op", f.choice("op", self.op, LINK_OPS))
+        _put(self, "settings", f.settings("settings", self.settings))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PlantControl(Message):
+    """A request to the plant's queryable.
+
+    Attributes:
+        op: ``"rearm"`` (leave HOLD), ``"hold"`` (hold the arm now) or ``"status"``.
+    """
+
+    TYPE: ClassVar[str] = "plant_control"
+
+    op: Literal["rearm", "hold", "status"]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _put(self, "op", f.choice("op", self.op, PLANT_OPS))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PlantStatus(Message):
+    """The plant's mode and command counters since start.
+
+    Attributes:
+        mode: Plant mode, one of :data:`MODES`.
+        hold_reason: Why the plant is holding, "" if it is not; <= 256 characters.
+        received: TorqueCommands received.
+        applied: TorqueCommands applied.
+        stale: Commands discarded as too old.
+        out_of_order: Commands discarded because a newer ``seq`` was already applied.
+        invalid: Payloads that failed to decode.
+        clamped: Applied commands clamped to the effort limits.
+        last_applied_seq: ``seq`` of the last applied command, or -1.
+    """
+
+    TYPE: ClassVar[str] = "plant_status"
+    COUNTERS: ClassVar[tuple[str, ...]] = (
+        "received",
+        "applied",
+        "stale",
+        "out_of_order",
+        "invalid",
+        "clamped",
+    )
+
+    mode: Mode
+    hold_reason: str
+    received: int
+    applied: int
+    stale: int
+    out_of_order: int
+    invalid: int
+    clamped: int
+    last_applied_seq: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _put(self, "mode", f.choice("mode", self.mode, MODES))
+        _put(self, "hold_reason", f.text("hold_reason", self.hold_reason))
+        for name in self.COUNTERS:
+            _put(self, name, f.integer(name, getattr(self, name), 0))
+        _put(self, "last_applied_seq", f.seq_ref("last_applied_seq", self.last_applied_seq))
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    JointState,
+    TorqueCommand,
+    ControllerTelemetry,
+    LinkTelemetry,
+    LinkControl,
+    PlantControl,
+    PlantStatus,
+)
+"""Every message type of schema version 1."""
