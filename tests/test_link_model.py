@@ -1,0 +1,648 @@
+"""Tests of the link impairment model (teleop.link): profiles, jitter, loss, queue, settings.
+
+Distribution checks use a two-sided Kolmogorov–Smirnov statistic against analytic CDFs written
+here from the textbook definitions, with the asymptotic 1 % critical value 1.63 / sqrt(n).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from teleop.errors import ConfigError
+from teleop.link import (
+    BernoulliLoss,
+    ConstantDelay,
+    Delivery,
+    Drop,
+    GilbertElliottLoss,
+    LinkConfig,
+    LinkModel,
+    LognormalJitter,
+    NormalJitter,
+    ParetoJitter,
+    RampDelay,
+    SinusoidDelay,
+    StepsDelay,
+    TraceDelay,
+    UniformJitter,
+    apply_settings,
+    config_from_settings,
+    load_trace_csv,
+    parse_assignments,
+    resolve_trace_file,
+    settings_of,
+)
+
+KS_CRITICAL_1PCT = 1.63
+
+
+def phi(z: float) -> float:
+    """Standard normal CDF."""
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+def ks_statistic(samples: np.ndarray, cdf) -> float:
+    """Two-sided KS statistic sup |F_n(x) − F(x)|."""
+    x = np.sort(np.asarray(samples, dtype=float))
+    n = x.size
+    f = np.array([cdf(v) for v in x])
+    i = np.arange(1, n + 1)
+    return float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
+
+
+def run(model: LinkModel, n: int, dt_s: float = 0.001, t0_s: float = 0.0) -> list:
+    """Submit n messages at a fixed period; return all submit records flattened."""
+    out = []
+    for i in range(n):
+        out.extend(model.submit(("p", i), t0_s + i * dt_s, i))
+    return out
+
+
+def originals(records) -> list[Delivery]:
+    return [r for r in records if r.fate == "delivered"]
+
+
+# -- profiles ----------------------------------------------------------------------------------
+
+
+def test_constant_profile():
+    p = ConstantDelay(0.25)
+    assert [p.delay_at(t) for t in (-5.0, 0.0, 1e6)] == [0.25, 0.25, 0.25]
+
+
+def test_steps_profile_is_piecewise_constant_and_held_before_first():
+    p = StepsDelay(((1.0, 0.1), (5.0, 0.5), (10.0, 0.2)))
+    assert p.delay_at(0.0) == 0.1  # before the first step: the first delay
+    assert p.delay_at(1.0) == 0.1
+    assert p.delay_at(4.999) == 0.1
+    assert p.delay_at(5.0) == 0.5  # a step applies at its own time
+    assert p.delay_at(9.0) == 0.5
+    assert p.delay_at(10.0) == 0.2
+    assert p.delay_at(1e9) == 0.2
+
+
+def test_ramp_profile_holds_before_and_after():
+    p = RampDelay(start_s=2.0, end_s=6.0, from_s=0.1, to_s=0.9)
+    assert p.delay_at(0.0) == 0.1
+    assert p.delay_at(2.0) == 0.1
+    assert p.delay_at(4.0) == pytest.approx(0.5)
+    assert p.delay_at(5.0) == pytest.approx(0.7)
+    assert p.delay_at(6.0) == 0.9
+    assert p.delay_at(100.0) == 0.9
+
+
+def test_sinusoid_profile_values():
+    p = SinusoidDelay(mean_s=0.5, amplitude_s=0.2, period_s=4.0, phase_rad=0.0)
+    assert p.delay_at(0.0) == pytest.approx(0.5)
+    assert p.delay_at(1.0) == pytest.approx(0.7)
+    assert p.delay_at(3.0) == pytest.approx(0.3)
+    shifted = SinusoidDelay(0.5, 0.2, 4.0, phase_rad=math.pi / 2)
+    assert shifted.delay_at(0.0) == pytest.approx(0.7)
+    full = SinusoidDelay(0.3, 0.3, 1.0)
+    assert min(full.delay_at(t) for t in np.linspace(0, 2, 2001)) >= 0.0
+
+
+def test_trace_profile_interpolates_and_holds_ends():
+    p = TraceDelay(t_s=[0.0, 1.0, 3.0], delay_s=[0.2, 0.4, 0.0], start_s=10.0)
+    assert p.delay_at(0.0) == 0.2  # before the trace: first sample held
+    assert p.delay_at(10.0) == 0.2
+    assert p.delay_at(10.5) == pytest.approx(0.3)
+    assert p.delay_at(12.0) == pytest.approx(0.2)
+    assert p.delay_at(13.0) == 0.0
+    assert p.delay_at(50.0) == 0.0  # after: last sample held
+    assert TraceDelay([0.0], [0.3]).delay_at(-1.0) == 0.3
+
+
+def test_trace_csv_loader(tmp_path):
+    path = tmp_path / "trace.csv"
+    path.write_text("# recorded\nt_s,delay_s,note\n0,0.1,a\n2,0.5,b\n\n4,0.3,c\n")
+    p = load_trace_csv(path)
+    assert p.delay_at(1.0) == pytest.approx(0.3)
+    assert p.delay_at(9.0) == pytest.approx(0.3)
+    changes = resolve_trace_file({"trace_file": str(path), "dup_p": "0.1"})
+    assert changes == {
+        "dup_p": "0.1",
+        "trace_t_s": [0.0, 2.0, 4.0],
+        "trace_delay_s": [0.1, 0.5, 0.3],
+    }
+    cfg = config_from_settings(changes, at_s=5.0)
+    assert cfg.profile.delay_at(6.0) == pytest.approx(0.3)  # new trace starts at the change
+
+
+# -- FIFO and reorder --------------------------------------------------------------------------
+
+
+def test_fifo_never_reorders_under_large_jitter():
+    cfg = LinkConfig(profile=ConstantDelay(0.1), jitter=NormalJitter(std_s=0.5), dup_p=0.2)
+    m = LinkModel(cfg, seed=3)
+    recs = run(m, 3000)
+    released = []
+    now = 0.0
+    while len(m):
+        now += 0.013
+        released.extend(m.pop_due(now))
+    seqs = [d.seq for d in released]
+    assert seqs == sorted(seqs)
+    # release_i = max(t_i + delay_i, release_{i-1}), exactly, in submission order.
+    prev = -math.inf
+    for d in recs:
+        assert d.release_s == max(d.t_send_s + d.realized_delay_s, prev)
+        prev = d.release_s
+    assert any(d.hold_s > 0 for d in recs)  # jitter really did try to reorder
+    assert [d.release_s for d in released] == sorted(d.release_s for d in released)
+
+
+def test_reorder_true_overtakes_and_releases_at_send_plus_delay():
+    cfg = LinkConfig(profile=ConstantDelay(0.1), jitter=NormalJitter(std_s=0.05), reorder=True)
+    m = LinkModel(cfg, seed=3)
+    recs = run(m, 2000)
+    for d in recs:
+        assert d.release_s == d.t_send_s + d.realized_delay_s
+        assert d.hold_s == 0.0
+    released = m.pop_due(math.inf)
+    seqs = [d.seq for d in released]
+    assert seqs != sorted(seqs)
+    assert [d.release_s for d in released] == sorted(d.release_s for d in released)
+
+
+def test_pop_due_is_stable_and_next_release():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.5)), seed=0)
+    assert m.next_release_s() is None
+    for i in range(3):
+        m.submit(i, 1.0, i)  # same send time: same release
+    assert m.next_release_s() == 1.5
+    assert m.pop_due(1.4999) == []
+    assert [d.seq for d in m.pop_due(1.5)] == [0, 1, 2]
+    assert m.next_release_s() is None
+
+
+def test_submit_rejects_time_going_back_and_nan():
+    m = LinkModel(LinkConfig(), seed=0)
+    m.submit(None, 1.0, 0)
+    with pytest.raises(ValueError):
+        m.submit(None, 0.5, 1)
+    with pytest.raises(ValueError):
+        m.submit(None, math.nan, 1)
+    with pytest.raises(ValueError):
+        m.pop_due(math.nan)
+
+
+# -- jitter distributions ----------------------------------------------------------------------
+
+N_DIST = 20000
+BASE_S = 1.0
+
+
+def _lomax_cdf(x: float, scale: float, shape: float) -> float:
+    return 0.0 if x < 0 else 1.0 - (1.0 + x / scale) ** (-shape)
+
+
+@pytest.mark.parametrize(
+    ("jitter", "cdf", "mean", "mean_sd"),
+    [
+        (
+            UniformJitter(half_width_s=0.2),
+            lambda x: min(1.0, max(0.0, (x - (BASE_S - 0.2)) / 0.4)),
+            BASE_S,
+            0.4 / math.sqrt(12),
+        ),
+        (NormalJitter(std_s=0.05), lambda x: phi((x - BASE_S) / 0.05), BASE_S, 0.05),
+        (
+            LognormalJitter(median_s=0.05, sigma=0.5),
+            lambda x: 0.0 if x <= BASE_S else phi(math.log((x - BASE_S) / 0.05) / 0.5),
+            BASE_S + 0.05 * math.exp(0.125),
+            0.05 * math.sqrt((math.exp(0.25) - 1) * math.exp(0.25)),
+        ),
+        (
+            ParetoJitter(scale_s=0.04, shape=3.0),
+            lambda x: _lomax_cdf(x - BASE_S, 0.04, 3.0),
+            BASE_S + 0.04 / 2.0,
+            0.04 * math.sqrt(3.0 / (4.0 * 1.0)),  # scale·sqrt(α / ((α−1)²(α−2)))
+        ),
+    ],
+    ids=["uniform", "normal", "lognormal", "pareto"],
+)
+def test_realized_delay_distribution(jitter, cdf, mean, mean_sd):
+    m = LinkModel(LinkConfig(profile=ConstantDelay(BASE_S), jitter=jitter), seed=11)
+    delays = np.array([d.realized_delay_s for d in run(m, N_DIST)])
+    assert ks_statistic(delays, cdf) < KS_CRITICAL_1PCT / math.sqrt(N_DIST)
+    assert abs(delays.mean() - mean) < 5.0 * mean_sd / math.sqrt(N_DIST)
+
+
+def test_no_jitter_is_exact():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.3)), seed=1)
+    assert {d.realized_delay_s for d in run(m, 100)} == {0.3}
+
+
+def test_normal_jitter_larger_than_mean_clamps_at_zero():
+    base, std, n = 0.01, 0.05, 20000
+    m = LinkModel(LinkConfig(profile=ConstantDelay(base), jitter=NormalJitter(std)), seed=5)
+    recs = run(m, n)
+    delays = np.array([d.realized_delay_s for d in recs])
+    assert delays.min() == 0.0
+    assert all(d.release_s >= d.t_send_s for d in recs)  # never released before it was sent
+    p0 = phi(-base / std)  # P(base + J <= 0)
+    assert abs(np.mean(delays == 0.0) - p0) < 4.0 * math.sqrt(p0 * (1 - p0) / n)
+    # Above 0 the distribution is the unclamped normal's, conditioned on being positive (the KS
+    # formula assumes a continuous CDF, so the atom at 0 is left out).
+    pos = delays[delays > 0.0]
+    cdf = lambda x: (phi((x - base) / std) - p0) / (1.0 - p0)  # noqa: E731
+    assert ks_statistic(pos, cdf) < KS_CRITICAL_1PCT / math.sqrt(pos.size)
+
+
+# -- loss and duplication ----------------------------------------------------------------------
+
+
+def test_bernoulli_loss_rate():
+    p, n = 0.1, 20000
+    m = LinkModel(LinkConfig(loss=BernoulliLoss(p)), seed=2)
+    recs = run(m, n)
+    lost = sum(isinstance(r, Drop) for r in recs)
+    assert abs(lost - p * n) < 4.0 * math.sqrt(n * p * (1 - p))
+    assert m.counters().dropped == lost
+
+
+def _loss_sequence(loss, n: int, seed: int) -> np.ndarray:
+    m = LinkModel(LinkConfig(loss=loss), seed=seed)
+    return np.array([isinstance(r, Drop) for r in run(m, n)])
+
+
+def test_gilbert_elliott_stationary_rate_and_burst_length():
+    p_gb, p_bg, n = 0.05, 0.25, 50000
+    lost = _loss_sequence(GilbertElliottLoss(p_gb, p_bg), n, seed=4)
+    pi_bad = p_gb / (p_gb + p_bg)  # stationary P(Bad) of the two-state chain
+    assert abs(lost.mean() - pi_bad) < 0.02
+    # Bursts: maximal runs of consecutive losses; geometric with mean 1 / p_bad_to_good.
+    edges = np.diff(np.concatenate(([0], lost.astype(int), [0])))
+    bursts = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    assert abs(bursts.mean() - 1.0 / p_bg) < 0.4
+
+
+def test_gilbert_elliott_partial_loss_in_states():
+    loss = GilbertElliottLoss(0.1, 0.3, loss_in_good=0.02, loss_in_bad=0.6)
+    lost = _loss_sequence(loss, 50000, seed=8)
+    pi_bad = 0.1 / 0.4
+    assert abs(lost.mean() - ((1 - pi_bad) * 0.02 + pi_bad * 0.6)) < 0.02
+
+
+def test_duplication_rate_and_copies():
+    p, n = 0.2, 20000
+    cfg = LinkConfig(profile=ConstantDelay(0.05), jitter=UniformJitter(0.04), dup_p=p)
+    m = LinkModel(cfg, seed=6)
+    recs = run(m, n)
+    dups = [r for r in recs if r.fate == "duplicate"]
+    assert abs(len(dups) - p * n) < 4.0 * math.sqrt(n * p * (1 - p))
+    by_seq = {r.seq: r for r in originals(recs)}
+    for d in dups:
+        orig = by_seq[d.seq]
+        assert d.payload is orig.payload and d.t_send_s == orig.t_send_s
+        assert d.release_s >= orig.release_s  # FIFO: the copy comes after its original
+    assert any(d.jitter_s != by_seq[d.seq].jitter_s for d in dups)  # independent draw
+    assert m.counters().duplicated == len(dups)
+
+
+def test_dropped_messages_are_not_duplicated():
+    m = LinkModel(LinkConfig(loss=BernoulliLoss(1.0), dup_p=1.0), seed=0)
+    for i in range(20):
+        (rec,) = m.submit(i, float(i), i)
+        assert isinstance(rec, Drop) and rec.fate == "dropped"
+    assert m.counters().duplicated == 0
+
+
+# -- runtime changes ---------------------------------------------------------------------------
+
+
+def test_delay_decrease_with_messages_queued_bunches_under_fifo():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(1.0)), seed=0)
+    before = run(m, 51, dt_s=0.01)  # t = 0 .. 0.5, released at t + 1
+    rec = m.apply({"delay_s": "0.1"}, at_s=0.5)
+    assert rec.effective_s == 0.5
+    assert rec.changed()["delay_s"] == (1.0, 0.1)
+    after = [m.submit(i, 0.51 + 0.01 * i, 100 + i)[0] for i in range(150)]
+    assert [d.release_s for d in before] == [d.t_send_s + 1.0 for d in before]  # kept
+    last_queued = before[-1].release_s
+    for d in after:
+        assert d.base_delay_s == 0.1
+        assert d.release_s == max(d.t_send_s + 0.1, last_queued)  # bunch behind, no overtaking
+    assert sum(d.release_s == last_queued for d in after) > 50
+    seqs = [d.seq for d in m.pop_due(math.inf)]
+    assert seqs == sorted(seqs)
+
+
+def test_delay_decrease_with_reorder_lets_new_messages_overtake():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(1.0), reorder=True), seed=0)
+    m.submit("old", 0.0, 0)
+    m.apply({"delay_s": 0.1}, at_s=0.2)
+    m.submit("new", 0.2, 1)
+    assert [d.payload for d in m.pop_due(math.inf)] == ["new", "old"]
+
+
+def test_delay_increase_keeps_queued_and_delays_later():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.1)), seed=0)
+    before = run(m, 10, dt_s=0.01)
+    m.apply({"delay_s": 1.0}, at_s=0.1)
+    after = [m.submit(i, 0.1 + 0.01 * i, 10 + i)[0] for i in range(10)]
+    assert [d.release_s for d in before] == [d.t_send_s + 0.1 for d in before]
+    assert [d.release_s for d in after] == [d.t_send_s + 1.0 for d in after]
+    assert [d.seq for d in m.pop_due(0.5)] == list(range(10))  # all old ones, on time
+    assert m.pop_due(1.0) == []  # the gap: nothing between the last old and first new release
+    assert m.next_release_s() == after[0].release_s
+
+
+def test_change_takes_effect_at_its_instant():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
+    m.submit(None, 1.0, 0)
+    with pytest.raises(ValueError):
+        m.apply({"delay_s": 0.5}, at_s=0.9)  # before a submitted send time: would rewrite history
+    rec = m.apply({"delay_s": 0.5}, at_s=2.0)  # in the future: scheduled
+    assert m.settings()["delay_s"] == 0.5
+    assert m.describe()["pending_changes"][0]["effective_s"] == 2.0
+    assert m.submit(None, 1.999, 1)[0].base_delay_s == 0.2
+    assert m.submit(None, 2.0, 2)[0].base_delay_s == 0.5  # at the instant: new settings
+    assert rec.old["delay_s"] == 0.2 and rec.new["delay_s"] == 0.5
+    assert rec.as_dict()["changed"] == {"delay_s": [0.2, 0.5]}
+    with pytest.raises(ValueError):
+        m.apply({"delay_s": 0.1}, at_s=1.5)  # before the previous change
+
+
+def test_apply_at_last_send_time_affects_only_later_submissions():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
+    first = m.submit(None, 1.0, 0)[0]
+    m.apply({"delay_s": 0.5}, at_s=1.0)
+    second = m.submit(None, 1.0, 1)[0]
+    assert (first.base_delay_s, second.base_delay_s) == (0.2, 0.5)
+
+
+def test_runtime_ramp_starts_at_change_from_delay_in_force():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
+    m.submit(None, 9.0, 0)
+    rec = m.apply(parse_assignments("ramp_to_s=0.7 ramp_duration_s=3"), at_s=10.0)
+    assert rec.new["profile"] == "ramp"
+    assert (rec.new["ramp_start_s"], rec.new["ramp_end_s"]) == (10.0, 13.0)
+    assert rec.new["ramp_from_s"] == 0.2
+    got = {t: m.submit(None, t, 1)[0].base_delay_s for t in (10.0, 11.5, 13.0, 20.0)}
+    assert got == pytest.approx({10.0: 0.2, 11.5: 0.45, 13.0: 0.7, 20.0: 0.7})
+
+
+def test_runtime_ramp_from_a_time_varying_delay_is_continuous():
+    sin = SinusoidDelay(0.5, 0.2, 4.0)
+    base = LinkConfig(profile=sin)
+    cfg = apply_settings(base, {"ramp_to_s": 0.1, "ramp_duration_s": 2}, at_s=1.0)
+    assert cfg.profile.delay_at(1.0) == pytest.approx(sin.delay_at(1.0))
+    assert cfg.profile.delay_at(3.0) == pytest.approx(0.1)
+
+
+def test_settings_merge_partial_changes():
+    cfg = config_from_settings(parse_assignments("delay_s=0.7 jitter=normal jitter_std_s=0.01"))
+    assert cfg.profile == ConstantDelay(0.7) and cfg.jitter == NormalJitter(0.01)
+    cfg2 = apply_settings(cfg, {"jitter_std_s": 0.03, "loss_p": "0.1"})
+    assert cfg2.jitter == NormalJitter(0.03) and cfg2.loss == BernoulliLoss(0.1)
+    assert cfg2.profile == cfg.profile
+    cfg3 = apply_settings(cfg2, {"loss": "ge", "ge_p_good_to_bad": 0.1, "ge_p_bad_to_good": 0.5})
+    assert cfg3.loss == GilbertElliottLoss(0.1, 0.5, 0.0, 1.0)
+    cfg4 = apply_settings(
+        cfg3, {"profile": "sinusoid", "sin_mean_s": 1, "sin_amplitude_s": 0.5, "sin_period_s": 10}
+    )
+    cfg5 = apply_settings(cfg4, {"sin_amplitude_s": 0.2})
+    assert cfg5.profile == SinusoidDelay(1.0, 0.2, 10.0, 0.0)
+    frozen = apply_settings(cfg5, {"profile": "constant"}, at_s=2.5)
+    assert frozen.profile == ConstantDelay(cfg5.profile.delay_at(2.5))
+    steps = apply_settings(cfg, {"steps": "0:0.1,5:0.5", "reorder": "yes"})
+    assert steps.profile == StepsDelay(((0.0, 0.1), (5.0, 0.5))) and steps.reorder
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        "delay_s=0.3 jitter=uniform jitter_half_width_s=0.1 dup_p=0.05",
+        "steps=0:0.1,2:0.4 jitter=lognormal jitter_median_s=0.01 jitter_sigma=0.3",
+        "ramp_start_s=1 ramp_end_s=4 ramp_from_s=0.1 ramp_to_s=0.6 jitter=pareto "
+        "jitter_scale_s=0.01 jitter_shape=2.5 reorder=true",
+        "sin_mean_s=0.4 sin_amplitude_s=0.1 sin_period_s=8 sin_phase_rad=1 loss_p=0.2",
+        "trace_t_s=0,1,2 trace_delay_s=0.1,0.3,0.2 trace_start_s=5 loss=ge "
+        "ge_p_good_to_bad=0.01 ge_p_bad_to_good=0.2 ge_loss_in_bad=0.8",
+    ],
+)
+def test_settings_round_trip(settings):
+    cfg = config_from_settings(parse_assignments(settings))
+    assert config_from_settings(settings_of(cfg)) == cfg
+    m = LinkModel(cfg, seed=0)
+    assert m.settings() == settings_of(cfg)
+    assert set(m.describe()) == {"settings", "seed", "pending_changes", "counters"}
+
+
+# -- accounting and determinism ----------------------------------------------------------------
+
+
+def _random_session(seed: int, ops: int = 1500) -> tuple[LinkModel, list]:
+    """Random submits, pops and setting changes driven by a test-side generator."""
+    driver = np.random.default_rng(1000 + seed)
+    cfg = LinkConfig(
+        profile=ConstantDelay(0.05), jitter=NormalJitter(0.03), dup_p=0.1, loss=BernoulliLoss(0.1)
+    )
+    m = LinkModel(cfg, seed=seed)
+    changes = [
+        {"delay_s": 0.2},
+        {"delay_s": 0.01, "reorder": True},
+        {"reorder": False, "loss": "ge", "ge_p_good_to_bad": 0.1, "ge_p_bad_to_good": 0.3},
+        {
+            "ramp_to_s": 0.3,
+            "ramp_duration_s": 0.5,
+            "jitter": "pareto",
+            "jitter_scale_s": 0.01,
+            "jitter_shape": 2,
+        },
+        {"dup_p": 0.5, "jitter": "none", "loss": "none"},
+    ]
+    t, seq, log = 0.0, 0, []
+    for _ in range(ops):
+        r = driver.random()
+        if r < 0.6:
+            log.extend(m.submit(seq, t, seq))
+            seq += 1
+        elif r < 0.95:
+            log.extend(m.pop_due(t))
+        else:
+            log.append(m.apply(changes[driver.integers(len(changes))], at_s=t).new)
+        t += float(driver.exponential(0.01))
+        c = m.counters()
+        assert c.submitted == c.delivered + c.dropped + c.queued
+        assert c.duplicated == c.duplicates_delivered + c.queued_duplicates
+        assert c.queued + c.queued_duplicates == len(m)
+    return m, log
+
+
+def test_accounting_invariant_under_random_operations():
+    m, _ = _random_session(seed=7)
+    m.pop_due(math.inf)
+    c = m.counters()
+    assert c.queued == c.queued_duplicates == 0 and m.next_release_s() is None
+    assert c.submitted == c.delivered + c.dropped
+    assert c.duplicated == c.duplicates_delivered
+    assert c.dropped > 0 and c.duplicated > 0
+    assert c.mean_latency_s >= c.mean_realized_delay_s >= 0.0
+
+
+def test_delay_statistics_of_delivered():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
+    assert m.counters().mean_realized_delay_s is None
+    run(m, 10)
+    m.pop_due(math.inf)
+    c = m.counters()
+    assert c.delivered == 10
+    assert c.mean_realized_delay_s == pytest.approx(0.2)
+    assert c.max_latency_s == pytest.approx(0.2)
+
+
+def test_determinism_same_seed_same_records():
+    _, a = _random_session(seed=3, ops=800)
+    _, b = _random_session(seed=3, ops=800)
+    _, c = _random_session(seed=4, ops=800)
+    assert a == b
+    assert a != c
+
+
+def test_reset_and_reseed_reproduce():
+    cfg = LinkConfig(profile=ConstantDelay(0.1), jitter=NormalJitter(0.02), dup_p=0.3)
+    m = LinkModel(cfg, seed=9)
+    first = run(m, 200)
+    m.apply({"delay_s": 5.0}, at_s=1.0)
+    m.reset()
+    assert m.settings() == settings_of(cfg) and len(m) == 0
+    assert run(m, 200) == first
+    m.reseed(9)
+    again = run(m, 200, t0_s=1.0)
+    assert [d.jitter_s for d in again] == [d.jitter_s for d in first]
+
+
+def test_common_random_numbers_across_jitter_settings():
+    """Changing only the jitter leaves a seeded run's loss pattern unchanged."""
+    a = LinkModel(LinkConfig(loss=BernoulliLoss(0.3)), seed=1)
+    b = LinkModel(LinkConfig(loss=BernoulliLoss(0.3), jitter=ParetoJitter(0.1, 1.5)), seed=1)
+    fa = [r.fate for r in run(a, 500)]
+    fb = [r.fate for r in run(b, 500)]
+    assert fa == fb
+
+
+# -- configuration errors ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("build", "field"),
+    [
+        (lambda: ConstantDelay(-0.1), "delay_s"),
+        (lambda: ConstantDelay(math.nan), "delay_s"),
+        (lambda: ConstantDelay(math.inf), "delay_s"),
+        (lambda: ConstantDelay("0.1"), "delay_s"),
+        (lambda: StepsDelay(((0.0, 0.1), (0.0, 0.2))), "steps"),
+        (lambda: StepsDelay(((0.0, -0.1),)), "steps"),
+        (lambda: StepsDelay(()), "steps"),
+        (lambda: RampDelay(1.0, 1.0, 0.1, 0.2), "end_s"),
+        (lambda: RampDelay(0.0, 1.0, -0.1, 0.2), "from_s"),
+        (lambda: SinusoidDelay(0.1, 0.2, 1.0), "amplitude_s"),
+        (lambda: SinusoidDelay(0.5, 0.2, 0.0), "period_s"),
+        (lambda: TraceDelay([0.0, 1.0, 1.0], [0.1, 0.2, 0.3]), "t_s"),
+        (lambda: TraceDelay([0.0, 2.0, 1.0], [0.1, 0.2, 0.3]), "t_s"),
+        (lambda: TraceDelay([0.0, 1.0], [0.1, -0.2]), "delay_s"),
+        (lambda: TraceDelay([0.0, math.nan], [0.1, 0.2]), "t_s"),
+        (lambda: TraceDelay([0.0, 1.0], [0.1]), "delay_s"),
+        (lambda: TraceDelay([], []), "t_s"),
+        (lambda: NormalJitter(-0.01), "std_s"),
+        (lambda: UniformJitter(math.nan), "half_width_s"),
+        (lambda: LognormalJitter(0.0, 0.5), "median_s"),
+        (lambda: ParetoJitter(0.01, 0.0), "shape"),
+        (lambda: BernoulliLoss(1.5), "p"),
+        (lambda: BernoulliLoss(math.nan), "p"),
+        (lambda: GilbertElliottLoss(-0.1, 0.5), "p_good_to_bad"),
+        (lambda: GilbertElliottLoss(0.1, 0.5, loss_in_bad=2.0), "loss_in_bad"),
+        (lambda: LinkConfig(dup_p=-0.1), "dup_p"),
+        (lambda: LinkConfig(reorder=1), "reorder"),
+        (lambda: LinkConfig(profile=0.5), "profile"),
+    ],
+)
+def test_value_type_errors_name_the_field(build, field):
+    with pytest.raises(ConfigError) as e:
+        build()
+    assert e.value.field == field
+
+
+@pytest.mark.parametrize(
+    ("settings", "key"),
+    [
+        ({"delay_s": "-0.5"}, "delay_s"),
+        ({"delay_s": "nan"}, "delay_s"),
+        ({"delay_s": "fast"}, "delay_s"),
+        ({"delay_s": None}, "delay_s"),
+        ({"delay": "0.5"}, "delay"),  # unknown key
+        ({"trace_file": "x.csv"}, "trace_file"),
+        ({"jitter": "gamma"}, "jitter"),
+        ({"jitter": ["normal"]}, "jitter"),
+        ({"jitter": "normal"}, "jitter_std_s"),  # required parameter missing
+        ({"jitter": "normal", "jitter_half_width_s": 0.1}, "jitter_half_width_s"),
+        ({"jitter_std_s": 0.1, "jitter_half_width_s": 0.1}, "jitter_half_width_s"),
+        ({"jitter_std_s": -0.1}, "jitter_std_s"),
+        ({"loss": "burst"}, "loss"),
+        ({"loss_p": "1.01"}, "loss_p"),
+        ({"loss_p": "-0.1"}, "loss_p"),
+        ({"loss": "ge", "ge_p_bad_to_good": 0.5}, "ge_p_good_to_bad"),
+        ({"ge_p_good_to_bad": 0.1, "ge_p_bad_to_good": 1.2}, "ge_p_bad_to_good"),
+        ({"dup_p": "2"}, "dup_p"),
+        ({"reorder": "maybe"}, "reorder"),
+        ({"profile": "square"}, "profile"),
+        ({"profile": "constant", "sin_mean_s": 0.5}, "sin_mean_s"),
+        ({"delay_s": 0.5, "ramp_to_s": 0.7}, "ramp_to_s"),  # two profiles at once
+        ({"ramp_duration_s": 3}, "ramp_to_s"),
+        ({"ramp_to_s": 0.7}, "ramp_duration_s"),
+        ({"ramp_to_s": 0.7, "ramp_duration_s": 0}, "ramp_duration_s"),
+        ({"ramp_to_s": -0.7, "ramp_duration_s": 1}, "ramp_to_s"),
+        ({"ramp_to_s": 0.7, "ramp_duration_s": 1, "ramp_end_s": 3}, "ramp_duration_s"),
+        ({"ramp_to_s": 0.7, "ramp_start_s": 5, "ramp_end_s": 4}, "ramp_end_s"),
+        ({"sin_mean_s": 0.1, "sin_amplitude_s": 0.2, "sin_period_s": 1}, "sin_amplitude_s"),
+        ({"sin_mean_s": 0.1}, "sin_amplitude_s"),
+        ({"steps": "0:0.1,0:0.2"}, "steps"),
+        ({"steps": "0-0.1"}, "steps"),
+        ({"trace_t_s": "0,1,1", "trace_delay_s": "0.1,0.2,0.3"}, "trace_t_s"),
+        ({"trace_t_s": "0,1"}, "trace_delay_s"),
+        ({"trace_t_s": "0,x", "trace_delay_s": "0.1,0.2"}, "trace_t_s"),
+    ],
+)
+def test_settings_errors_name_the_key(settings, key):
+    with pytest.raises(ConfigError) as e:
+        config_from_settings(settings)
+    assert e.value.field == key
+
+
+def test_failed_apply_changes_nothing():
+    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
+    with pytest.raises(ConfigError) as e:
+        m.apply({"delay_s": 0.5, "loss_p": 3}, at_s=0.0)
+    assert e.value.field == "loss_p"
+    assert m.settings()["delay_s"] == 0.2 and m.describe()["pending_changes"] == []
+
+
+@pytest.mark.parametrize(
+    ("words", "key"), [(["delay_s"], "delay_s"), (["=1"], "=1"), (["a=1", "a=2"], "a")]
+)
+def test_parse_assignments_errors(words, key):
+    with pytest.raises(ConfigError) as e:
+        parse_assignments(words)
+    assert e.value.field == key
+
+
+def test_trace_csv_errors(tmp_path):
+    bad_times = tmp_path / "bad.csv"
+    bad_times.write_text("t_s,delay_s\n0,0.1\n1,0.2\n1,0.3\n")
+    with pytest.raises(ConfigError) as e:
+        load_trace_csv(bad_times)
+    assert e.value.field == "t_s"
+    no_col = tmp_path / "nocol.csv"
+    no_col.write_text("time,delay_s\n0,0.1\n")
+    with pytest.raises(ConfigError) as e:
+        load_trace_csv(no_col)
+    assert e.value.field == "trace_file"
+    with pytest.raises(ConfigError) as e:
+        load_trace_csv(tmp_path / "missing.csv")
+    assert e.value.field == "trace_file"
