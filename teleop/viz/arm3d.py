@@ -1,0 +1,213 @@
+"""The whole Baxter in 3D: Pinocchio visual geometry logged as Rerun meshes and primitives.
+
+Rerun's URDF importer cannot read most Baxter COLLADA meshes (api_notes §2.5), so the visual
+geometry is loaded with Pinocchio, logged once as static ``Mesh3D``/``Boxes3D``/
+``Cylinders3D``/``Ellipsoids3D``, and moved with one ``Transform3D`` (the world pose of the
+geometry) per entity. Only the geometries carried by the right arm move, so only they are
+re-logged per frame; the others get one static pose at the neutral configuration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import rerun as rr
+
+from teleop.robot.arm import ArmModel
+from teleop.robot.urdf import package_share_dir
+from teleop.viz import fastlog, paths
+
+
+@dataclass(frozen=True)
+class GeometryVisual:
+    """One visual geometry object, ready to log.
+
+    Attributes:
+        name: Pinocchio geometry name, e.g. ``right_wrist_0``.
+        entity: Its entity path, ``/world/baxter/<name>``.
+        index: Its index in the Pinocchio ``GeometryModel``.
+        shape: The static Rerun archetype (mesh or primitive), in the geometry's frame [m].
+        moves_with_arm: Whether its pose depends on the right arm's joints.
+    """
+
+    name: str
+    entity: str
+    index: int
+    shape: rr.AsComponents
+    moves_with_arm: bool
+
+
+def _rgba(color: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(np.asarray(color, dtype=float) * 255.0), 0, 255).astype(np.uint8)
+
+
+def _shape(go: pin.GeometryObject) -> rr.AsComponents | None:
+    """The Rerun archetype of one Pinocchio geometry, or None for an unsupported type."""
+    g, color = go.geometry, _rgba(go.meshColor)
+    kind = type(g).__name__
+    if kind.startswith("BVHModel"):
+        vertices = np.asarray(g.vertices(), dtype=np.float64) * np.asarray(go.meshScale)
+        tris = np.array(
+            [[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))],
+            dtype=np.uint32,
+        ).reshape(-1, 3)
+        return rr.Mesh3D(
+            vertex_positions=vertices.astype(np.float32),
+            triangle_indices=tris,
+            albedo_factor=color,
+        )
+    if kind == "Box":
+        return rr.Boxes3D(half_sizes=[g.halfSide], colors=[color], fill_mode="solid")
+    if kind == "Cylinder":
+        return rr.Cylinders3D(
+            lengths=[2.0 * g.halfLength], radii=[g.radius], colors=[color], fill_mode="solid"
+        )
+    if kind == "Sphere":
+        return rr.Ellipsoids3D(half_sizes=[[g.radius] * 3], colors=[color], fill_mode="solid")
+    return None
+
+
+def _depends_on(model: pin.Model, joint_id: int, movers: set[int]) -> bool:
+    """Whether ``joint_id`` is one of ``movers`` or below one of them in the kinematic tree."""
+    while joint_id != 0:
+        if joint_id in movers:
+            return True
+        joint_id = model.parents[joint_id]
+    return False
+
+
+def _transform(placement: pin.SE3) -> rr.Transform3D:
+    return rr.Transform3D(translation=placement.translation, mat3x3=placement.rotation)
+
+
+class ArmVisual:
+    """The full Baxter's visual geometry, posed by the 7 right-arm joints.
+
+    Holds Pinocchio workspaces (``data``, ``geometry_data``), so one instance is not safe to
+    share between threads.
+
+    Attributes:
+        arm: The arm model (for ``full_configuration``).
+        model: Full Baxter Pinocchio model the geometry hangs on.
+        geometry_model: Pinocchio visual ``GeometryModel``.
+        geometries: Every loggable geometry, in ``geometry_model`` order.
+        moving: The geometries that move with the right arm (re-logged per frame).
+    """
+
+    def __init__(self, arm: ArmModel) -> None:
+        """Load the visual geometry (about 2 s: Pinocchio parses every COLLADA mesh).
+
+        Args:
+            arm: The arm model; its URDF provides the geometry.
+
+        Raises:
+            TeleopError: if example-robot-data (the mesh files) is not installed.
+            ValueError: if the URDF's model does not match ``arm.full_model``.
+        """
+        share = str(package_share_dir())
+        model, vmodel = pin.buildModelsFromUrdf(
+            str(arm.urdf_path), package_dirs=[share], geometry_types=pin.GeometryType.VISUAL
+        )
+        if model.nq != arm.full_model.nq:
+            raise ValueError(f"visual model nq={model.nq} differs from {arm.full_model.nq}")
+        self.arm = arm
+        self.model = model
+        self.geometry_model = vmodel
+        self.data = model.createData()
+        self.geometry_data = pin.GeometryData(vmodel)
+        movers = {model.getJointId(name) for name in arm.joint_names}
+        geometries = []
+        for index, go in enumerate(vmodel.geometryObjects):
+            shape = _shape(go)
+            if shape is None:
+                continue
+            geometries.append(
+                GeometryVisual(
+                    name=go.name,
+                    entity=paths.geometry(go.name),
+                    index=index,
+                    shape=shape,
+                    moves_with_arm=_depends_on(model, go.parentJoint, movers),
+                )
+            )
+        self.geometries: tuple[GeometryVisual, ...] = tuple(geometries)
+        self.moving: tuple[GeometryVisual, ...] = tuple(g for g in geometries if g.moves_with_arm)
+
+    def placements(self, q7: np.ndarray) -> list[pin.SE3]:
+        """World pose of every geometry object with the arm at ``q7``, the rest at neutral.
+
+        Args:
+            q7: Right-arm joint positions, shape (7,), in [rad].
+
+        Returns:
+            One ``pin.SE3`` per object of ``geometry_model`` (copies).
+        """
+        qf = self.arm.full_configuration(np.asarray(q7, dtype=float))
+        pin.forwardKinematics(self.model, self.data, qf)
+        pin.updateGeometryPlacements(self.model, self.data, self.geometry_model, self.geometry_data)
+        return [pin.SE3(m) for m in self.geometry_data.oMg]
+
+    def log_static(self, rec: rr.RecordingStream, q7: np.ndarray | None = None) -> None:
+        """Log every shape once (static), and the fixed poses of the non-moving geometries.
+
+        The moving geometries also get a static pose at ``q7`` so the arm shows before the
+        first :meth:`log_pose`; temporal poses override it on the timelines.
+
+        Args:
+            rec: The recording.
+            q7: Arm pose for that initial placement, shape (7,), [rad]; zeros if None.
+        """
+        placements = self.placements(np.zeros(7) if q7 is None else q7)
+        rec.log(paths.BAXTER, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for g in self.geometries:
+            rec.log(g.entity, g.shape, static=True)
+            rec.log(g.entity, _transform(placements[g.index]), static=True)
+
+    def log_pose(self, rec: rr.RecordingStream, q7: np.ndarray) -> None:
+        """Log the world pose of each moving geometry at the current time of ``rec``.
+
+        Args:
+            rec: The recording (its ``sim_time`` set by the caller).
+            q7: Right-arm joint positions, shape (7,), in [rad].
+        """
+        placements = self.placements(q7)
+        moving = [placements[g.index] for g in self.moving]
+        translations = fastlog.translation_array(np.array([m.translation for m in moving]))
+        rotations = fastlog.mat3x3_array(np.array([m.rotation for m in moving]))
+        for i, g in enumerate(self.moving):
+            rec.log(
+                g.entity,
+                [
+                    fastlog.described(translations.slice(i, 1), fastlog.TRANSLATION),
+                    fastlog.described(rotations.slice(i, 1), fastlog.MAT3X3),
+                ],
+            )
+
+    def send_poses(self, rec: rr.RecordingStream, t_s: np.ndarray, q: np.ndarray) -> None:
+        """Log the moving geometries' poses for a whole trajectory, one ``send_columns`` each.
+
+        Args:
+            rec: The recording.
+            t_s: Simulated time of each frame, shape (N,), in [s].
+            q: Arm positions, shape (N, 7), in [rad].
+
+        Raises:
+            ValueError: if the shapes disagree.
+        """
+        t_s, q = np.asarray(t_s, dtype=float), np.asarray(q, dtype=float)
+        if q.shape != (t_s.shape[0], 7):
+            raise ValueError(f"q has shape {q.shape}, want ({t_s.shape[0]}, 7)")
+        n, m = t_s.shape[0], len(self.moving)
+        translations = np.empty((m, n, 3))
+        rotations = np.empty((m, n, 3, 3))
+        for k in range(n):
+            placements = self.placements(q[k])
+            for i, g in enumerate(self.moving):
+                translations[i, k] = placements[g.index].translation
+                rotations[i, k] = placements[g.index].rotation
+        index = [rr.TimeColumn(paths.SIM_TIME, duration=paths.sim_time_ns(t_s))]
+        for i, g in enumerate(self.moving):
+            columns = rr.Transform3D.columns(translation=translations[i], mat3x3=rotations[i])
+            rec.send_columns(g.entity, indexes=index, columns=columns)

@@ -1,0 +1,54 @@
+"""Low-overhead ``rec.log`` of ready Arrow arrays, for the per-tick and per-frame paths.
+
+Building an archetype (``rr.Scalars``, ``rr.Transform3D``) costs 10-60 µs of Python per call;
+handing ``rec.log`` an Arrow array with the archetype's own component descriptor stores the
+same data (same descriptor, same Arrow type) for about 20 µs. Only the public
+``rr.DescribedComponentBatch`` / ``rr.ComponentBatchLike`` interface is used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+SCALAR = rr.Scalars.descriptor_scalars()
+TRANSLATION = rr.Transform3D.descriptor_translation()
+MAT3X3 = rr.Transform3D.descriptor_mat3x3()
+
+_F32 = pa.field("item", pa.float32(), nullable=False)
+
+
+class ArrowBatch:
+    """A ready Arrow array seen as a component batch (the ``rr.ComponentBatchLike`` protocol)."""
+
+    __slots__ = ("_array",)
+
+    def __init__(self, array: pa.Array) -> None:
+        self._array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        """The wrapped array."""
+        return self._array
+
+
+def described(array: pa.Array, descriptor: rr.ComponentDescriptor) -> rr.DescribedComponentBatch:
+    """``array`` tagged with ``descriptor``, ready for ``rec.log(entity, [...])``."""
+    return rr.DescribedComponentBatch(ArrowBatch(array), descriptor)
+
+
+def scalar_array(values: np.ndarray) -> pa.Array:
+    """Float64 array of scalars (the ``rerun.components.Scalar`` type)."""
+    return pa.array(np.asarray(values, dtype=np.float64))
+
+
+def translation_array(translations: np.ndarray) -> pa.Array:
+    """Translations, shape (M, 3), in [m], as ``Transform3D:translation`` rows."""
+    flat = pa.array(np.ascontiguousarray(translations, dtype=np.float32).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, type=pa.list_(_F32, 3))
+
+
+def mat3x3_array(rotations: np.ndarray) -> pa.Array:
+    """Rotation matrices, shape (M, 3, 3), as ``Transform3D:mat3x3`` rows (column-major)."""
+    col_major = np.ascontiguousarray(np.swapaxes(rotations, 1, 2), dtype=np.float32)
+    return pa.FixedSizeListArray.from_arrays(col_major.reshape(-1), type=pa.list_(_F32, 9))
