@@ -14,6 +14,7 @@ import pytest
 import teleop.messages as tm
 from teleop.errors import ConfigError, DecodeError
 from teleop.messages import (
+    CommandBatch,
     ControllerTelemetry,
     JointState,
     Keys,
@@ -65,6 +66,11 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
         counters = dict(received=10, applied=8, stale=1, out_of_order=1, invalid=0, clamped=3)
         return PlantStatus(
             **head, mode="HOLD", hold_reason="command gap", **counters, last_applied_seq=9
+        )
+    if cls is CommandBatch:
+        cmd = encode(sample(TorqueCommand, seed))
+        return CommandBatch(
+            **head, up_to_s=1.26, release_s=[1.25, 1.2551], commands=[cmd, b"\x00garbage"]
         )
     raise AssertionError(cls)
 
@@ -483,6 +489,7 @@ def test_default_key_layout() -> None:
         "state": k.state,
         "command_raw": k.command_raw,
         "command": k.command,
+        "command_lockstep": k.command_lockstep,
         "controller_telemetry": k.controller_telemetry,
         "link_telemetry": k.link_telemetry,
         "plant_status": k.plant_status,
@@ -491,12 +498,14 @@ def test_default_key_layout() -> None:
         "plant_alive": k.plant_alive,
         "link_alive": k.link_alive,
         "operator_alive": k.operator_alive,
+        "viewer_alive": k.viewer_alive,
         "all": k.all,
     } == {
         "state_raw": "teleop/baxter/state/raw",
         "state": "teleop/baxter/state",
         "command_raw": "teleop/baxter/cmd/raw",
         "command": "teleop/baxter/cmd",
+        "command_lockstep": "teleop/baxter/cmd/lockstep",
         "controller_telemetry": "teleop/baxter/telemetry/controller",
         "link_telemetry": "teleop/baxter/telemetry/link",
         "plant_status": "teleop/baxter/status/plant",
@@ -505,6 +514,7 @@ def test_default_key_layout() -> None:
         "plant_alive": "teleop/baxter/alive/plant",
         "link_alive": "teleop/baxter/alive/link",
         "operator_alive": "teleop/baxter/alive/operator",
+        "viewer_alive": "teleop/baxter/alive/viewer",
         "all": "teleop/baxter/**",
     }
 
@@ -513,7 +523,7 @@ def test_keys_follow_the_prefix_and_are_distinct() -> None:
     k = Keys("lab2/arm_right")
     props = [name for name, v in vars(Keys).items() if isinstance(v, property)]
     values = [getattr(k, name) for name in props]
-    assert len(props) == 13 and len(set(values)) == 13
+    assert len(props) == 15 and len(set(values)) == 15
     assert all(v.startswith("lab2/arm_right/") for v in values)
     assert Keys("solo").state == "solo/state"
     with pytest.raises(dataclasses.FrozenInstanceError):

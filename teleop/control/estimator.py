@@ -13,6 +13,10 @@ impulse makes ∂X_P/∂D̂ jump by −[0; M(q_P(s_j))⁻¹ ΔU_j] (findings.md 
 - ``finite-difference``: eq. (91), (X_P(D̂ + h) − X_P(D̂)) / h, one more replay;
 - ``exact``: integrate the sensitivity ODE (27)-(28) alongside the replay, with the jumps as
   its forcing and ∂f0/∂X from Pinocchio's ``computeABADerivatives``.
+
+When a shifted command instant falls exactly on the window's start (D̂ and β multiples of the
+command period), X_P is not differentiable in D̂ there; the sensitivities are the derivative
+from the right (D̂ increasing), which counts that instant's jump and not one exactly at t.
 """
 
 from __future__ import annotations
@@ -112,10 +116,14 @@ def replay_identity(
     x_start: np.ndarray,
     segments: list[Segment],
     max_step_s: float,
+    start_jump: np.ndarray | None = None,
 ) -> ReplayResult:
-    """Replay with ∂X_P/∂D̂ from (29) with Φ0 ≈ I: the jumps summed without propagation."""
+    """Replay with ∂X_P/∂D̂ from (29) with Φ0 ≈ I: the jumps summed without propagation.
+
+    ``start_jump`` is ΔU of a shifted command instant exactly at the window start, if any.
+    """
     x = np.array(x_start, dtype=float)
-    s = np.zeros(2 * NQ)
+    s = np.zeros(2 * NQ) if start_jump is None else _jump(arm, x[:NQ], start_jump)
     for i, seg in enumerate(segments):
         if i > 0:
             s += _jump(arm, x[:NQ], seg.u - segments[i - 1].u)
@@ -141,10 +149,16 @@ def replay_exact(
     x_start: np.ndarray,
     segments: list[Segment],
     max_step_s: float,
+    start_jump: np.ndarray | None = None,
 ) -> ReplayResult:
-    """Replay with the exact sensitivity: integrate (27) from (28) ∂X_P/∂D̂(0) = 0."""
+    """Replay with the exact sensitivity: integrate (27) from (28) ∂X_P/∂D̂(0) = 0.
+
+    ``start_jump`` is ΔU of a shifted command instant exactly at the window start, if any.
+    """
     f = _augmented(arm)
-    xs = np.concatenate((np.array(x_start, dtype=float), np.zeros(2 * NQ)))
+    x0 = np.array(x_start, dtype=float)
+    s0 = np.zeros(2 * NQ) if start_jump is None else _jump(arm, x0[:NQ], start_jump)
+    xs = np.concatenate((x0, s0))
     for i, seg in enumerate(segments):
         if i > 0:
             xs[2 * NQ :] += _jump(arm, xs[:NQ], seg.u - segments[i - 1].u)
@@ -178,10 +192,11 @@ def replay_with_sensitivity(
         fd_step_s: h of (91), in [s] (used by "finite-difference" only).
     """
     segments = history.segments(t0_s, t1_s, d_hat_s)
+    start_jump = history.jump_at(t0_s - d_hat_s)
     if config.gradient == "identity":
-        return replay_identity(arm, x_start, segments, config.max_step_s)
+        return replay_identity(arm, x_start, segments, config.max_step_s, start_jump)
     if config.gradient == "exact":
-        return replay_exact(arm, x_start, segments, config.max_step_s)
+        return replay_exact(arm, x_start, segments, config.max_step_s, start_jump)
     x_end = integrate_held(arm, np.array(x_start, float), segments, config.max_step_s)
     shifted = history.segments(t0_s, t1_s, d_hat_s + fd_step_s)
     x_h = integrate_held(arm, np.array(x_start, float), shifted, config.max_step_s)

@@ -74,6 +74,14 @@ class HeldInputHistory:
         i = bisect_right(self._times, r_s + BREAKPOINT_TOL_S) - 1
         return self._initial if i < 0 else self._values[i]
 
+    def jump_at(self, r_s: float) -> np.ndarray | None:
+        """ΔU = U_j − U_{j−1} if a command was issued at ``r_s`` (within the tolerance)."""
+        i = bisect_right(self._times, r_s + BREAKPOINT_TOL_S) - 1
+        if i < 0 or abs(self._times[i] - r_s) > BREAKPOINT_TOL_S:
+            return None
+        prev = self._initial if i == 0 else self._values[i - 1]
+        return self._values[i] - prev
+
     def segments(self, a_s: float, b_s: float, shift_s: float) -> list[Segment]:
         """Split [a, b] into pieces on which s ↦ U(s − shift) is constant.
 

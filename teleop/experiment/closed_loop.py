@@ -1,4 +1,4 @@
-"""The in-process closed loop: controller → exact transport delay → plant, in simulated time.
+"""The in-process closed loop: controller → link (exact delay) → plant, in simulated time.
 
 Deterministic: no wall clock enters the simulated signals (only the per-tick compute time, which
 is reported separately). The plant, the controller and the delay line are the components the
@@ -14,10 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleop.control.controller import DelayAdaptiveController, gravity_hold
+from teleop.control.history import BREAKPOINT_TOL_S
 from teleop.experiment.scenario import Scenario
 from teleop.experiment.trace import RunTrace
+from teleop.link.config import LinkConfig
+from teleop.link.model import LinkModel
+from teleop.link.profiles import ConstantDelay
+from teleop.link.ticks import release_for_tick
 from teleop.robot.arm import NQ, ArmModel
-from teleop.sim.delay_line import TransportDelay
 from teleop.sim.plant import PlantDynamics, advance
 from teleop.trajectory import JointTrajectory
 
@@ -33,7 +37,6 @@ class RunResult:
         trajectory: The reference that was tracked (with its lead-in).
         trace: Per-tick samples.
         wall_time_s: Wall-clock time the run took, in [s].
-        saturated_ticks: Ticks at which some commanded torque exceeded its limit.
     """
 
     scenario: Scenario
@@ -69,7 +72,7 @@ def run(
     x = np.concatenate((q0, np.zeros(NQ)))
     u0 = gravity_hold(arm, q0)
     controller = DelayAdaptiveController(arm, traj, ctrl_cfg, u0)
-    link = TransportDelay(scenario.delay_s)
+    link = LinkModel(LinkConfig(profile=ConstantDelay(scenario.delay_s)), seed=0)
     plant = PlantDynamics(arm, scenario.plant)
     applied = plant.saturate(u0)
 
@@ -85,18 +88,18 @@ def run(
         c0 = time.perf_counter()
         out = controller.step(t, x)
         compute[k] = time.perf_counter() - c0
-        link.send(t, out.tau_sent)
+        link.submit(out.tau_sent, t, k)
         rows["q"][k], rows["qd"][k] = x[:NQ], x[NQ:]
         rows["q_ref"][k] = traj.derivative(t, 0)
         rows["cmd"][k] = out.tau_cmd
-        d_hat[k], d_true[k] = out.delay_estimate_s, link.delay_at(t)
-        arrivals = link.arrivals_before(t + period)
-        # The torque acting right after t (an arrival exactly at t counts).
-        rows["app"][k] = next((u for a, u in reversed(arrivals) if a <= t + 1e-12), applied)
-        x, applied = advance(
-            plant, x, t, t + period, applied, [(a, plant.saturate(u)) for a, u in arrivals]
-        )
-        rows["app"][k] = plant.saturate(rows["app"][k])
+        d_hat[k], d_true[k] = out.delay_estimate_s, link.config.profile.delay_at(t)
+        arrivals = [
+            (d.release_s, plant.saturate(d.payload)) for d in release_for_tick(link, t + period)
+        ]
+        # The torque acting right after t: an arrival exactly at t counts.
+        now = [u for a, u in arrivals if a <= t + BREAKPOINT_TOL_S]
+        rows["app"][k] = now[-1] if now else applied
+        x, applied = advance(plant, x, t, t + period, applied, arrivals)
         if not np.all(np.isfinite(x)):
             break
         if progress is not None and k % 50 == 0:

@@ -76,6 +76,11 @@ class Keys:
         return self._key("cmd")
 
     @property
+    def command_lockstep(self) -> str:
+        """CommandBatch, one per plant tick, in lockstep mode (the plant subscribes)."""
+        return self._key("cmd/lockstep")
+
+    @property
     def controller_telemetry(self) -> str:
         """ControllerTelemetry from the operator."""
         return self._key("telemetry/controller")
@@ -114,6 +119,11 @@ class Keys:
     def operator_alive(self) -> str:
         """The operator's liveliness token."""
         return self._key("alive/operator")
+
+    @property
+    def viewer_alive(self) -> str:
+        """Liveliness token of the viewer."""
+        return self._key("alive/viewer")
 
     @property
     def all(self) -> str:

@@ -290,6 +290,54 @@ class PlantStatus(Message):
         _put(self, "last_applied_seq", f.seq_ref("last_applied_seq", self.last_applied_seq))
 
 
+MAX_BATCH = 1024
+"""Most commands one :class:`CommandBatch` may carry."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class CommandBatch(Message):
+    """Lockstep only: the commands the link releases during one plant tick (link -> plant).
+
+    In lockstep the plant's simulated clock drives every process. For the tick that starts at
+    ``t_s`` the link sends exactly one batch holding every command whose release time falls in
+    [t_s, up_to_s), each with that release time, so the plant can apply it at the exact
+    simulated instant. ``seq`` is the tick index. The carried payloads are TorqueCommand
+    payloads exactly as the operator sent them; the plant decodes and checks each one as it would
+    a command that arrived on its own, so a bad one is counted, not fatal.
+
+    Attributes:
+        up_to_s: End of the tick, > ``t_s``, in [s]; releases are < up_to_s.
+        release_s: Release time of each command, finite, in [t_s, up_to_s), in [s].
+        commands: The raw payloads, as many as ``release_s``, at most 1024, each <= 4096 bytes.
+    """
+
+    TYPE: ClassVar[str] = "command_batch"
+
+    up_to_s: float
+    release_s: tuple[float, ...]
+    commands: tuple[bytes, ...]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        up_to = f.nonneg("up_to_s", self.up_to_s)
+        if not up_to > self.t_s:
+            raise f.fail("up_to_s", up_to, f"must be > t_s={self.t_s}")
+        _put(self, "up_to_s", up_to)
+        if not isinstance(self.release_s, list | tuple) or len(self.release_s) > MAX_BATCH:
+            raise f.fail("release_s", self.release_s, f"must be a list of <= {MAX_BATCH} times")
+        rel = tuple(f.real(f"release_s[{i}]", r) for i, r in enumerate(self.release_s))
+        for i, r in enumerate(rel):
+            if not (self.t_s - 1e-9 <= r < up_to):
+                raise f.fail(f"release_s[{i}]", r, f"must lie in [{self.t_s}, {up_to})")
+        _put(self, "release_s", rel)
+        if not isinstance(self.commands, list | tuple) or len(self.commands) != len(rel):
+            raise f.fail("commands", self.commands, f"must be a list of {len(rel)} payloads")
+        for i, c in enumerate(self.commands):
+            if not isinstance(c, bytes) or len(c) > 4096:
+                raise f.fail(f"commands[{i}]", c, "must be bytes of <= 4096")
+        _put(self, "commands", tuple(self.commands))
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState,
     TorqueCommand,
@@ -298,5 +346,6 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     LinkControl,
     PlantControl,
     PlantStatus,
+    CommandBatch,
 )
 """Every message type of schema version 1."""

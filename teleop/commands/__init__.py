@@ -1,0 +1,1 @@
+"""The subcommands of the ``teleop`` console script, one module each."""

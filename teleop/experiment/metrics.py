@@ -1,0 +1,78 @@
+"""Summary figures of one run: the keys of ``metrics.json``.
+
+Definitions (the README repeats them):
+
+- ``delay_settle_time_s``: the first tick time after which |D̂ − D| ≤ 0.01 s holds to the end of
+  the run; ``null`` if it does not hold at the last tick.
+- ``rms_error_last3s_rad``: RMS over all joints and all ticks with t ≥ t_end − 3 s of q − q_R.
+- ``max_error_rad``: max over joints and ticks of |q − q_R|.
+- ``max_abs_torque_nm``: per joint, max over ticks of the *commanded* torque |κ| (before the
+  actuator's saturation), 7 values.
+- ``saturated_fraction``: fraction of ticks at which some joint's commanded torque reached or
+  exceeded its effort limit.
+- ``diverged``: the state became non-finite, or |q − q_R| exceeded the scenario's
+  ``divergence_threshold_rad`` (default 1.0 rad) on some joint at some tick.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from teleop.experiment.trace import RunTrace
+
+SETTLE_TOLERANCE_S = 0.01
+
+
+def settle_time(t_s: np.ndarray, estimate_s: np.ndarray, truth_s: np.ndarray) -> float | None:
+    """First time after which |D̂ − D| ≤ 0.01 s holds to the end; None if never, in [s]."""
+    ok = np.abs(estimate_s - truth_s) <= SETTLE_TOLERANCE_S
+    if ok.size == 0 or not ok[-1]:
+        return None
+    bad = np.nonzero(~ok)[0]
+    return float(t_s[0] if bad.size == 0 else t_s[bad[-1] + 1])
+
+
+def compute_metrics(
+    trace: RunTrace,
+    *,
+    delay_true_s: float,
+    delay_initial_s: float,
+    adaptive: bool,
+    effort_limit_Nm: np.ndarray,
+    divergence_threshold_rad: float,
+    wall_time_s: float,
+    rate_hz: float,
+    gradient: str,
+    predictor: bool = True,
+) -> dict[str, Any]:
+    """The metrics of one run, as a JSON-ready dict (keys as listed in the module docstring)."""
+    t = trace.t_s
+    finite = np.all(np.isfinite(trace.q), axis=1) & np.all(np.isfinite(trace.qd), axis=1)
+    n = int(np.argmin(finite)) if not finite.all() else len(t)
+    err = np.abs(trace.err[:n])
+    last3 = t[:n] >= t[n - 1] - 3.0 if n else np.zeros(0, bool)
+    cmd = trace.tau_cmd[:n]
+    sat = np.any(np.abs(cmd) >= effort_limit_Nm - 1e-9, axis=1) | ~np.all(np.isfinite(cmd), axis=1)
+    max_err = float(np.max(err)) if n else float("nan")
+    diverged = bool(n < len(t) or not (max_err <= divergence_threshold_rad))
+    return {
+        "delay_true_s": float(delay_true_s),
+        "delay_initial_s": float(delay_initial_s),
+        "adaptive": bool(adaptive),
+        "predictor": bool(predictor),
+        "delay_final_s": float(trace.delay_estimate_s[n - 1]) if n else None,
+        "delay_settle_time_s": settle_time(
+            t[:n], trace.delay_estimate_s[:n], trace.delay_true_s[:n]
+        ),
+        "rms_error_last3s_rad": float(np.sqrt(np.mean(err[last3] ** 2))) if n else None,
+        "max_error_rad": max_err,
+        "max_abs_torque_nm": [float(v) for v in np.max(np.abs(cmd), axis=0)],
+        "saturated_fraction": float(np.mean(sat)) if n else 1.0,
+        "diverged": diverged,
+        "sim_time_s": float(t[n - 1]) if n else 0.0,
+        "wall_time_s": float(wall_time_s),
+        "rate_hz": float(rate_hz),
+        "gradient": gradient,
+    }
