@@ -93,17 +93,23 @@ def test_predictor_matches_fine_independent_integration(arm, q0, horizon, max_st
 
 def test_predictor_is_consistent_with_a_plant_under_the_same_delay(arm, q0):
     """With D̂ = D the prediction is the plant's future state (findings.md §2)."""
-    from teleop.sim.plant import PlantConfig, PlantDynamics, advance
+    from teleop.messages import TorqueCommand, encode
+    from teleop.sim.core import Arrival, PlantCore
 
     h = wavy_history(arm, q0, n=200)
     d = 0.437
     t = 0.8
     x = np.concatenate((q0, np.zeros(7)))
     pred = predict(arm, x, t, d, h, 0.001)
-    plant = PlantDynamics(arm, PlantConfig())
-    arrivals = [(s.start_s, s.u) for s in h.segments(t, t + d, d)]
-    x_plant, _ = advance(plant, x, t, t + d, h.value(t - d), arrivals)
-    np.testing.assert_allclose(pred, x_plant, atol=1e-8)
+    plant = PlantCore(arm, q0, t0_s=t)
+    arrivals = [
+        Arrival(s.start_s, encode(TorqueCommand(seq=i, t_s=s.start_s - d, wall_s=0.0, tau=s.u,
+                                                state_seq=-1)), s.start_s)
+        for i, s in enumerate(h.segments(t, t + d, d))
+    ]  # fmt: skip
+    plant.run_until(t + d, arrivals)
+    assert plant.gate.state.counters["applied"] == len(arrivals)
+    np.testing.assert_allclose(pred, plant.x, atol=1e-8)
 
 
 def test_replay_with_true_delay_reproduces_the_measured_state(arm, q0):

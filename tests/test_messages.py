@@ -63,7 +63,9 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
     if cls is PlantControl:
         return PlantControl(**head, op="rearm")
     if cls is PlantStatus:
-        counters = dict(received=10, applied=8, stale=1, out_of_order=1, invalid=0, clamped=3)
+        counters = dict(
+            received=10, applied=8, stale=1, out_of_order=1, invalid=0, held=0, clamped=3
+        )
         return PlantStatus(
             **head, mode="HOLD", hold_reason="command gap", **counters, last_applied_seq=9
         )

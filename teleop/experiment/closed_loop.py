@@ -13,16 +13,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop.control.controller import DelayAdaptiveController, gravity_hold
-from teleop.control.history import BREAKPOINT_TOL_S
+from teleop.control.controller import DelayAdaptiveController
 from teleop.experiment.scenario import Scenario
 from teleop.experiment.trace import RunTrace
 from teleop.link.config import LinkConfig
 from teleop.link.model import LinkModel
 from teleop.link.profiles import ConstantDelay
 from teleop.link.ticks import release_for_tick
+from teleop.messages import TorqueCommand, encode
 from teleop.robot.arm import NQ, ArmModel
-from teleop.sim.plant import PlantDynamics, advance
+from teleop.sim.core import Arrival, PlantCore
 from teleop.trajectory import JointTrajectory
 
 Progress = Callable[[float], None]
@@ -66,49 +66,46 @@ def run(
     traj = trajectory.with_lead_in(ctrl_cfg.initial_estimate_s)
     duration = scenario.duration_s if scenario.duration_s is not None else traj.duration_s
     n_ticks = int(round(duration * ctrl_cfg.rate_hz)) + 1
-    period = ctrl_cfg.period_s
 
     q0 = traj.derivative(0.0, 0)
-    x = np.concatenate((q0, np.zeros(NQ)))
-    u0 = gravity_hold(arm, q0)
-    controller = DelayAdaptiveController(arm, traj, ctrl_cfg, u0)
+    plant = PlantCore(arm, q0, scenario.plant, scenario.gate)
+    controller = DelayAdaptiveController(arm, traj, ctrl_cfg, plant.hold_torque())
     link = LinkModel(LinkConfig(profile=ConstantDelay(scenario.delay_s)), seed=0)
-    plant = PlantDynamics(arm, scenario.plant)
-    applied = plant.saturate(u0)
 
     rows = {k: np.full((n_ticks, NQ), np.nan) for k in ("q", "qd", "q_ref", "cmd", "app")}
     d_hat = np.full(n_ticks, np.nan)
     d_true = np.full(n_ticks, np.nan)
     compute = np.zeros(n_ticks)
-    t_grid = np.arange(n_ticks) / ctrl_cfg.rate_hz
+    t_grid = np.arange(n_ticks + 1) / ctrl_cfg.rate_hz  # t_k = k / rate, as the plant server
 
     start = time.perf_counter()
     for k in range(n_ticks):
         t = float(t_grid[k])
+        x = plant.x
         c0 = time.perf_counter()
         out = controller.step(t, x)
         compute[k] = time.perf_counter() - c0
-        link.submit(out.tau_sent, t, k)
+        cmd = TorqueCommand(seq=k, t_s=t, wall_s=0.0, tau=out.tau_sent, state_seq=k)
+        link.submit(encode(cmd), t, k)
         rows["q"][k], rows["qd"][k] = x[:NQ], x[NQ:]
         rows["q_ref"][k] = traj.derivative(t, 0)
         rows["cmd"][k] = out.tau_cmd
+        rows["app"][k] = plant.tau_applied
         d_hat[k], d_true[k] = out.delay_estimate_s, link.config.profile.delay_at(t)
-        arrivals = [
-            (d.release_s, plant.saturate(d.payload)) for d in release_for_tick(link, t + period)
-        ]
-        # The torque acting right after t: an arrival exactly at t counts.
-        now = [u for a, u in arrivals if a <= t + BREAKPOINT_TOL_S]
-        rows["app"][k] = now[-1] if now else applied
-        x, applied = advance(plant, x, t, t + period, applied, arrivals)
         if not np.all(np.isfinite(x)):
             break
+        t_next = float(t_grid[k + 1])
+        arrivals = [
+            Arrival(d.release_s, d.payload, d.release_s) for d in release_for_tick(link, t_next)
+        ]
+        plant.run_until(t_next, arrivals)
         if progress is not None and k % 50 == 0:
             progress(k / n_ticks)
     wall = time.perf_counter() - start
     if progress is not None:
         progress(1.0)
     trace = RunTrace(
-        t_s=t_grid,
+        t_s=t_grid[:n_ticks],
         q=rows["q"],
         qd=rows["qd"],
         q_ref=rows["q_ref"],

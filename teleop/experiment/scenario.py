@@ -9,6 +9,7 @@ import numpy as np
 from teleop.control.controller import ControllerConfig
 from teleop.control.estimator import EstimatorConfig
 from teleop.errors import ConfigError
+from teleop.sim.gate import GateConfig
 from teleop.sim.plant import PlantConfig
 
 
@@ -21,6 +22,8 @@ class Scenario:
         delay_s: The true constant delay D on the command path, in [s].
         controller: The operator-side controller's parameters (D̂0, adaptation, rate, ...).
         plant: The physics parameters.
+        gate: The plant's command gate (stale age, watchdog gap); ``max_age_s`` must exceed
+            ``delay_s``.
         duration_s: Simulated length; ``None`` means the trajectory's lead-in + motion, in [s].
         waypoints_file: Optional file of user waypoints (see :mod:`teleop.experiment.waypoints`).
         divergence_threshold_rad: |q − q_R| beyond which a run counts as diverged, in [rad].
@@ -30,6 +33,7 @@ class Scenario:
     delay_s: float = 0.9
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    gate: GateConfig = field(default_factory=GateConfig)
     duration_s: float | None = None
     waypoints_file: str | None = None
     divergence_threshold_rad: float = 1.0
@@ -37,6 +41,10 @@ class Scenario:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.delay_s) and self.delay_s >= 0):
             raise ConfigError("delay", self.delay_s, "must be finite and >= 0")
+        if not self.gate.max_age_s > self.delay_s:
+            raise ConfigError(
+                "delay", self.delay_s, f"must be below the plant's max_age_s={self.gate.max_age_s}"
+            )
         if self.duration_s is not None and not (
             np.isfinite(self.duration_s) and self.duration_s > 0
         ):

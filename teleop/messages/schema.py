@@ -257,7 +257,11 @@ class PlantStatus(Message):
         stale: Commands discarded as too old.
         out_of_order: Commands discarded because a newer ``seq`` was already applied.
         invalid: Payloads that failed to decode.
-        clamped: Applied commands clamped to the effort limits.
+        held: Valid commands discarded because the plant was in HOLD (awaiting re-arm).
+        clamped: Applied commands clamped to the effort limits (also counted in ``applied``).
+
+    Every received command has exactly one fate:
+    received == applied + stale + out_of_order + invalid + held.
         last_applied_seq: ``seq`` of the last applied command, or -1.
     """
 
@@ -268,6 +272,7 @@ class PlantStatus(Message):
         "stale",
         "out_of_order",
         "invalid",
+        "held",
         "clamped",
     )
 
@@ -278,6 +283,7 @@ class PlantStatus(Message):
     stale: int
     out_of_order: int
     invalid: int
+    held: int
     clamped: int
     last_applied_seq: int
 

@@ -1,8 +1,7 @@
 """The simulated Baxter right arm: RK4 physics with torque saturation and joint-limit stops.
 
-The plant integrates f0, eq. (3), with the URDF damping, at a fixed physics rate. The input is
-held between arrivals (zero-order hold); a physics step that an arrival falls inside is split at
-the arrival instant, so a transport delay that is not a multiple of the physics step is exact.
+The plant integrates f0, eq. (3), with the URDF damping, at a fixed physics rate
+(:class:`teleop.sim.core.PlantCore` does the stepping, splitting steps at arrival instants).
 
 Applied torque: each command is clamped to the effort limits. Joint position limits are enforced
 physically by stiff damped springs beyond each limit (a "hard stop" model): past a limit the
@@ -15,8 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop.control.history import BREAKPOINT_TOL_S
-from teleop.control.integrate import rk4_step
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
 
@@ -76,42 +73,3 @@ class PlantDynamics:
         return np.concatenate(
             (v, self.arm.acceleration(q, v, tau_applied + self.limit_torque(q, v)))
         )
-
-
-def advance(
-    dynamics: PlantDynamics,
-    x: np.ndarray,
-    t0_s: float,
-    t1_s: float,
-    tau_applied: np.ndarray,
-    arrivals: list[tuple[float, np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray]:
-    """Integrate the plant from t0 to t1 on the physics grid, splitting steps at arrivals.
-
-    Args:
-        dynamics: The plant's vector field.
-        x: State at t0, (14,).
-        t0_s: Start time, in [s].
-        t1_s: End time, in [s].
-        tau_applied: Saturated torque in force at t0, (7,), in [N·m].
-        arrivals: (time, saturated torque) pairs with t0 ≤ time < t1, in time order; an arrival
-            at (or within 1e-12 s of) t0 takes effect at once.
-
-    Returns:
-        (state at t1, torque in force at t1).
-    """
-    dt = dynamics.config.dt_s
-    k0 = int(np.floor(t0_s / dt + 1e-6)) + 1
-    grid = [k * dt for k in range(k0, int(np.floor(t1_s / dt - 1e-6)) + 1)]
-    points = sorted({*grid, *(a for a, _ in arrivals if a > t0_s + BREAKPOINT_TOL_S), t1_s})
-    queue = list(arrivals)
-    t = t0_s
-    while queue and queue[0][0] <= t + BREAKPOINT_TOL_S:
-        tau_applied = queue.pop(0)[1]
-    for p in points:
-        if p - t > BREAKPOINT_TOL_S:
-            x = rk4_step(dynamics, x, tau_applied, p - t)
-            t = p
-        while queue and queue[0][0] <= t + BREAKPOINT_TOL_S:
-            tau_applied = queue.pop(0)[1]
-    return x, tau_applied

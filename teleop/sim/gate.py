@@ -1,0 +1,153 @@
+"""The plant's command gate and mode machine: what happens to every command that reaches it.
+
+For every payload, in this order: decode and validate → drop if stale (older than
+``max_age_s``) → drop if out of order or duplicate (``seq`` ≤ the last applied) → drop if the
+plant is in HOLD → clamp to the effort limits → apply (zero-order hold until the next one).
+Every payload gets exactly one fate and a counter:
+``received = applied + stale + out_of_order + invalid + held``; ``clamped`` counts the applied
+ones that needed clamping.
+
+Modes:
+    INIT    holding the arm (see :mod:`teleop.sim.hold`) until the first valid command;
+    ACTIVE  applying commands;
+    HOLD    latched by the watchdog (no valid command for ``max_gap_s`` once commands started)
+            or by request; holds the pose latched at that instant. Only an explicit re-arm
+            leaves it (to INIT, with the sequence tracking reset so that a restarted operator
+            whose ``seq`` starts again at 0 is accepted); late packets never do.
+
+Pure: time is an argument; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from teleop.errors import ConfigError, DecodeError
+from teleop.messages import TorqueCommand, decode
+
+Fate = Literal["applied", "clamped", "stale", "out_of_order", "invalid", "held"]
+COUNTERS: tuple[str, ...] = ("received", "applied", "stale", "out_of_order", "invalid", "held",
+                             "clamped")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Command acceptance and watchdog settings.
+
+    Attributes:
+        max_age_s: Commands older than this are dropped as stale, in [s]; it must exceed the
+            largest delay the link injects (checked where both are known).
+        max_gap_s: The watchdog latches HOLD after this long without a valid command, once
+            commands have started, in [s] (default: 20 periods at 100 Hz, as the Baxter SDK's
+            and ros2_control's timeouts).
+        stamp: Which command stamp ages are measured from: ``"t_s"`` (simulated time: in-process
+            and lockstep) or ``"wall_s"`` (realtime; processes on hosts with synchronized
+            clocks).
+    """
+
+    max_age_s: float = 2.0
+    max_gap_s: float = 0.2
+    stamp: str = "t_s"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.max_age_s) and self.max_age_s > 0):
+            raise ConfigError("max_age_s", self.max_age_s, "must be finite and > 0")
+        if not (np.isfinite(self.max_gap_s) and self.max_gap_s > 0):
+            raise ConfigError("max_gap_s", self.max_gap_s, "must be finite and > 0")
+        if self.stamp not in ("t_s", "wall_s"):
+            raise ConfigError("stamp", self.stamp, "must be t_s or wall_s")
+
+
+@dataclass
+class GateState:
+    """The gate's mutable state (owned by one :class:`CommandGate`)."""
+
+    mode: str = "INIT"
+    hold_reason: str = ""
+    last_applied_seq: int = -1
+    last_valid_s: float | None = None
+    counters: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTERS, 0))
+
+
+class CommandGate:
+    """Decides each command's fate and tracks the plant's mode.
+
+    Args:
+        config: Gate settings.
+        effort_limit_Nm: The actuator limits used for clamping, (7,), in [N·m].
+    """
+
+    def __init__(self, config: GateConfig, effort_limit_Nm: np.ndarray) -> None:
+        self.config = config
+        self.limit = np.asarray(effort_limit_Nm, dtype=float)
+        self.state = GateState()
+
+    @property
+    def mode(self) -> str:
+        """INIT, ACTIVE or HOLD."""
+        return self.state.mode
+
+    def offer(
+        self, payload: bytes, now_s: float
+    ) -> tuple[Fate, TorqueCommand | None, np.ndarray | None]:
+        """Pass one payload through the gate at time ``now_s`` (same clock as ``stamp``).
+
+        Returns:
+            (fate, the decoded command or None, the torque to apply from now on or None).
+        """
+        c = self.state.counters
+        c["received"] += 1
+        try:
+            cmd = decode(payload, expected=TorqueCommand)
+        except DecodeError:
+            c["invalid"] += 1
+            return "invalid", None, None
+        age = now_s - getattr(cmd, self.config.stamp)
+        if not (age <= self.config.max_age_s):
+            c["stale"] += 1
+            return "stale", cmd, None
+        if cmd.seq <= self.state.last_applied_seq:
+            c["out_of_order"] += 1
+            return "out_of_order", cmd, None
+        if self.state.mode == "HOLD":
+            c["held"] += 1
+            return "held", cmd, None
+        tau = np.clip(cmd.tau, -self.limit, self.limit)
+        clamped = bool(np.any(tau != cmd.tau))
+        c["applied"] += 1
+        if clamped:
+            c["clamped"] += 1
+        self.state.last_applied_seq = cmd.seq
+        self.state.last_valid_s = now_s
+        self.state.mode = "ACTIVE"
+        self.state.hold_reason = ""
+        return ("clamped" if clamped else "applied"), cmd, tau
+
+    def watchdog(self, now_s: float) -> bool:
+        """Latch HOLD if ACTIVE and no valid command came for ``max_gap_s``; True if it fired."""
+        s = self.state
+        if s.mode == "ACTIVE" and s.last_valid_s is not None:
+            gap = now_s - s.last_valid_s
+            if gap > self.config.max_gap_s:
+                self.hold(f"watchdog: no valid command for {gap:.3f} s > max_gap "
+                          f"{self.config.max_gap_s:g} s")  # fmt: skip
+                return True
+        return False
+
+    def hold(self, reason: str) -> None:
+        """Latch HOLD now."""
+        self.state.mode = "HOLD"
+        self.state.hold_reason = reason
+
+    def rearm(self) -> bool:
+        """Leave HOLD for INIT (holding until the next command); False if not in HOLD."""
+        if self.state.mode != "HOLD":
+            return False
+        self.state.mode = "INIT"
+        self.state.hold_reason = ""
+        self.state.last_applied_seq = -1
+        self.state.last_valid_s = None
+        return True
