@@ -496,6 +496,7 @@ def test_default_key_layout() -> None:
         "link_telemetry": k.link_telemetry,
         "plant_status": k.plant_status,
         "link_control": k.link_control,
+        "link_changes": k.link_changes,
         "plant_control": k.plant_control,
         "plant_alive": k.plant_alive,
         "link_alive": k.link_alive,
@@ -512,6 +513,7 @@ def test_default_key_layout() -> None:
         "link_telemetry": "teleop/baxter/telemetry/link",
         "plant_status": "teleop/baxter/status/plant",
         "link_control": "teleop/baxter/link/control",
+        "link_changes": "teleop/baxter/link/changes",
         "plant_control": "teleop/baxter/plant/control",
         "plant_alive": "teleop/baxter/alive/plant",
         "link_alive": "teleop/baxter/alive/link",
@@ -525,7 +527,7 @@ def test_keys_follow_the_prefix_and_are_distinct() -> None:
     k = Keys("lab2/arm_right")
     props = [name for name, v in vars(Keys).items() if isinstance(v, property)]
     values = [getattr(k, name) for name in props]
-    assert len(props) == 15 and len(set(values)) == 15
+    assert len(props) == 16 and len(set(values)) == 16
     assert all(v.startswith("lab2/arm_right/") for v in values)
     assert Keys("solo").state == "solo/state"
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -101,6 +101,11 @@ class Keys:
         return self._key("link/control")
 
     @property
+    def link_changes(self) -> str:
+        """LinkControl (op "set") published by the link for every change it applies."""
+        return self._key("link/changes")
+
+    @property
     def plant_control(self) -> str:
         """The plant's queryable; the query payload is a PlantControl."""
         return self._key("plant/control")
