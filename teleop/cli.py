@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     experiment.register(sub)
-    for name in ("plant", "link", "operator", "viewer", "demo"):
+    for name in ("plant", "link", "operate", "viewer", "demo"):
         try:
             module = __import__(f"teleop.commands.{name}", fromlist=["register"])
         except ModuleNotFoundError:

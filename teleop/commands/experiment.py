@@ -37,6 +37,7 @@ def add_scenario_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k2", type=float, help="gain k2 of (92) (default 5)")
     p.add_argument("--duration", type=float, help="simulated length [s] (default: lead-in + 6)")
     p.add_argument("--waypoints", type=Path, help="TOML/JSON waypoint file (see README)")
+    p.add_argument("--repeat", type=int, help="do the motion N times back to back (default 1)")
 
 
 #: Dataclass field -> the flag that sets it, so that errors name what the user typed.
@@ -52,6 +53,7 @@ FIELD_FLAGS = {
     "k1": "--k1",
     "k2": "--k2",
     "duration": "--duration",
+    "repeat": "--repeat",
 }
 
 
@@ -101,6 +103,8 @@ def _scenarios(args: argparse.Namespace) -> list[Scenario]:
             changes["plant"] = replace(s.plant, physics_rate_hz=args.physics_rate)
         if args.waypoints is not None:
             changes["waypoints_file"] = str(args.waypoints)
+        if args.repeat is not None:
+            changes["repeat"] = args.repeat
         out.append(replace(s, **changes))
     return out
 
@@ -128,16 +132,15 @@ def run_command(args: argparse.Namespace) -> int:
     from teleop.experiment.metrics import compute_metrics
     from teleop.experiment.outputs import write_run
     from teleop.experiment.progress import ProgressBar
-    from teleop.experiment.waypoints import check_feasible, load_waypoints
+    from teleop.experiment.reference import reference_for
+    from teleop.experiment.waypoints import check_feasible
     from teleop.robot import load_arm
-    from teleop.trajectory import pick_and_place
 
     scenarios = scenarios_from_args(args)
     arm = load_arm()
     results = []
     for s in scenarios:
-        traj = load_waypoints(s.waypoints_file) if s.waypoints_file else pick_and_place()
-        traj = traj.with_lead_in(s.controller.initial_estimate_s)
+        traj = reference_for(s)
         check_feasible(arm, traj)
         result = run(arm, s, traj, progress=ProgressBar(f"{s.name:>18}"))
         c = s.controller

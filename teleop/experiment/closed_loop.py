@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleop.control.controller import DelayAdaptiveController
+from teleop.experiment.reference import run_duration_s, tick_count
 from teleop.experiment.scenario import Scenario
 from teleop.experiment.trace import RunTrace
 from teleop.link.config import LinkConfig
@@ -56,7 +57,8 @@ def run(
     Args:
         arm: The arm model (shared by plant and controller: the model is exact).
         scenario: The settings.
-        trajectory: The reference motion; its lead-in is set to D̂0 here (§VII).
+        trajectory: The reference motion (see :func:`teleop.experiment.reference.reference_for`);
+            its lead-in is set to D̂0 here (§VII).
         progress: Called with the completed fraction in [0, 1] now and then.
 
     Returns:
@@ -64,8 +66,7 @@ def run(
     """
     ctrl_cfg = scenario.controller
     traj = trajectory.with_lead_in(ctrl_cfg.initial_estimate_s)
-    duration = scenario.duration_s if scenario.duration_s is not None else traj.duration_s
-    n_ticks = int(round(duration * ctrl_cfg.rate_hz)) + 1
+    n_ticks = tick_count(run_duration_s(scenario, traj), ctrl_cfg.rate_hz)
 
     q0 = traj.derivative(0.0, 0)
     plant = PlantCore(arm, q0, scenario.plant, scenario.gate)

@@ -27,6 +27,7 @@ class Scenario:
         duration_s: Simulated length; ``None`` means the trajectory's lead-in + motion, in [s].
         waypoints_file: Optional file of user waypoints (see :mod:`teleop.experiment.waypoints`).
         divergence_threshold_rad: |q − q_R| beyond which a run counts as diverged, in [rad].
+        repeat: How many times the pick-and-place (or the waypoint file's motion) is done.
     """
 
     name: str = "custom"
@@ -37,6 +38,7 @@ class Scenario:
     duration_s: float | None = None
     waypoints_file: str | None = None
     divergence_threshold_rad: float = 1.0
+    repeat: int = 1
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.delay_s) and self.delay_s >= 0):
@@ -49,6 +51,8 @@ class Scenario:
             np.isfinite(self.duration_s) and self.duration_s > 0
         ):
             raise ConfigError("duration", self.duration_s, "must be finite and > 0")
+        if isinstance(self.repeat, bool) or not isinstance(self.repeat, int) or self.repeat < 1:
+            raise ConfigError("repeat", self.repeat, "must be an integer >= 1")
         if not (np.isfinite(self.divergence_threshold_rad) and self.divergence_threshold_rad > 0):
             raise ConfigError("divergence_threshold_rad", self.divergence_threshold_rad, "> 0")
 

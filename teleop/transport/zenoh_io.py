@@ -179,3 +179,46 @@ def wait_for_liveliness(
         if time.monotonic() > deadline:
             raise TeleopError(f"timed out after {timeout_s:g} s waiting for {', '.join(missing)}")
         time.sleep(poll_s)
+
+
+class QueueSubscriber:
+    """A subscriber whose samples wait in a ``queue.Queue`` for the process's own loop.
+
+    The Zenoh callback only enqueues ``(payload bytes, key)``, so the loop can block with a
+    timeout (Zenoh's FIFO channels cannot) and stays single-threaded. The callback thread ends
+    when the session closes (open sessions with ``with``; api_notes.md §1.9).
+
+    Args:
+        session: An open session.
+        key: The key expression to subscribe to.
+        maxsize: Queue bound; when full the callback blocks, which back-pressures Zenoh
+            instead of dropping silently.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, maxsize: int = 4096) -> None:
+        import queue
+
+        self._queue: queue.Queue[tuple[bytes, str]] = queue.Queue(maxsize)
+        self._empty = queue.Empty
+        self._sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._queue.put((sample.payload.to_bytes(), str(sample.key_expr)))
+
+    def get(self, timeout_s: float | None) -> tuple[bytes, str] | None:
+        """The next (payload, key), waiting up to ``timeout_s`` (None: forever); None on timeout."""
+        try:
+            return self._queue.get(timeout=timeout_s)
+        except self._empty:
+            return None
+
+    def get_nowait(self) -> tuple[bytes, str] | None:
+        """The next (payload, key) if one is queued, else None."""
+        try:
+            return self._queue.get_nowait()
+        except self._empty:
+            return None
+
+    def undeclare(self) -> None:
+        """Stop receiving."""
+        self._sub.undeclare()

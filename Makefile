@@ -1,0 +1,36 @@
+# teleop: two commands on a fresh machine.
+#   make demo   runs the main job (the multi-process demo once it lands; for now the paper's
+#               experiments with figures and recordings under recordings/)
+#   make test   runs the whole test suite
+# Both create .venv from the repo's own files (pyproject.toml + requirements.lock) first.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+OUT    ?= recordings
+
+.PHONY: demo test experiments lint clean
+
+$(STAMP): pyproject.toml requirements.lock
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[dev]'
+	touch $(STAMP)
+
+demo: experiments
+
+experiments: $(STAMP)
+	$(BIN)/teleop experiment paper-under --out $(OUT)
+	$(BIN)/teleop experiment paper-over --out $(OUT)
+	$(BIN)/teleop experiment paper-fixed --out $(OUT)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache

@@ -1,0 +1,87 @@
+"""The paper's experiments (§VII) as quantitative bounds, on default settings.
+
+Each bound is the acceptance line of the reproduction issue; the runs are cached per session.
+"""
+
+import numpy as np
+import pytest
+
+from teleop.experiment.metrics import compute_metrics
+
+pytestmark = pytest.mark.slow
+
+
+def metrics_of(arm, result):
+    s = result.scenario
+    c = s.controller
+    return compute_metrics(
+        result.trace,
+        delay_true_s=s.delay_s,
+        delay_initial_s=c.initial_estimate_s,
+        adaptive=c.adapt,
+        effort_limit_Nm=arm.effort_limit_Nm,
+        divergence_threshold_rad=s.divergence_threshold_rad,
+        wall_time_s=result.wall_time_s,
+        rate_hz=c.rate_hz,
+        gradient=c.estimator.gradient,
+    )
+
+
+def test_paper_under(arm, paper_run):
+    """§VII-B, Figs. 4-7: D = 0.9 s, D̂0 = 0."""
+    r = paper_run("paper-under")
+    tr, m = r.trace, metrics_of(arm, r)
+    early = tr.t_s < 0.9
+    # The estimate cannot outrun elapsed time: delays longer than t are indistinguishable.
+    assert np.all(tr.delay_estimate_s[early] <= tr.t_s[early] + 0.02)
+    assert m["delay_settle_time_s"] is not None and m["delay_settle_time_s"] <= 2.5
+    assert abs(m["delay_final_s"] - 0.9) <= 0.005
+    assert m["rms_error_last3s_rad"] <= 0.01
+    assert np.all(np.array(m["max_abs_torque_nm"]) <= arm.effort_limit_Nm)
+    assert m["saturated_fraction"] == 0.0 and not m["diverged"]
+
+
+def test_paper_over(arm, paper_run):
+    """§VII-C, Figs. 8-11: D = 0.4 s, D̂0 = 0.9 s."""
+    r = paper_run("paper-over")
+    tr, m = r.trace, metrics_of(arm, r)
+    early = tr.t_s <= 0.85
+    assert np.all(np.abs(tr.delay_estimate_s[early] - 0.9) <= 0.01)
+    assert m["delay_settle_time_s"] is not None and m["delay_settle_time_s"] <= 2.5
+    assert abs(m["delay_final_s"] - 0.4) <= 0.005
+    assert m["rms_error_last3s_rad"] <= 0.01
+    assert not m["diverged"]
+
+
+def test_paper_fixed_ordering(arm, paper_run):
+    """§VII-A, Figs. 2-3: no adaptation, D = 0.9 s; error grows as D̂ falls; 0.78 s unstable."""
+    ms = [metrics_of(arm, paper_run("paper-fixed", i)) for i in range(4)]
+    assert [m["delay_initial_s"] for m in ms] == [0.9, 0.85, 0.8, 0.78]
+    errors = [m["max_error_rad"] for m in ms]
+    assert errors[0] <= 0.02
+    assert errors[0] < errors[1] < errors[2] < errors[3]
+    r78 = paper_run("paper-fixed", 3)
+    last = r78.trace.t_s >= r78.trace.t_s[-1] - 1.0
+    saturating = np.any(np.abs(r78.trace.tau_cmd[last]) >= arm.effort_limit_Nm, axis=1)
+    assert ms[3]["diverged"] or saturating.mean() > 0.5
+    assert not ms[0]["diverged"] and not ms[1]["diverged"]
+
+
+@pytest.mark.parametrize("gradient", ["finite-difference", "exact"])
+@pytest.mark.parametrize("preset_name, truth", [("paper-under", 0.9), ("paper-over", 0.4)])
+def test_every_gradient_mode_settles(arm, paper_run, gradient, preset_name, truth):
+    m = metrics_of(arm, paper_run(preset_name, 0, gradient))
+    assert m["delay_settle_time_s"] is not None and m["delay_settle_time_s"] <= 2.5
+    assert abs(m["delay_final_s"] - truth) <= 0.005
+    assert m["rms_error_last3s_rad"] <= 0.01
+
+
+def test_no_predictor_baseline_is_worse(arm):
+    """κ without prediction under a 0.9-s delay: the arm cannot track (the paper's motivation)."""
+    from teleop.experiment.closed_loop import run
+    from teleop.experiment.scenario import preset, with_controller
+    from teleop.trajectory import pick_and_place
+
+    s = with_controller(preset("paper-fixed")[0], use_predictor=False)
+    m = metrics_of(arm, run(arm, s, pick_and_place()))
+    assert m["diverged"] or m["max_error_rad"] > 0.5
