@@ -57,6 +57,29 @@ FIELD_FLAGS = {
 }
 
 
+SCENARIO_FLAGS = (
+    ("delay", "--delay"), ("initial_estimate", "--initial-estimate"), ("gamma", "--gamma"),
+    ("beta", "--beta"), ("rate", "--rate"), ("physics_rate", "--physics-rate"),
+    ("gradient", "--gradient"), ("d_min", "--d-min"), ("d_max", "--d-max"), ("k1", "--k1"),
+    ("k2", "--k2"), ("duration", "--duration"), ("waypoints", "--waypoints"),
+    ("repeat", "--repeat"),
+)  # fmt: skip
+
+
+def scenario_argv(args: argparse.Namespace) -> tuple[str, ...]:
+    """The scenario flags that were given, as a command line another process can parse."""
+    out: list[str] = [args.preset] if args.preset else []
+    for attr, flag in SCENARIO_FLAGS:
+        value = getattr(args, attr)
+        if value is not None:
+            out += [flag, repr(value) if isinstance(value, float) else str(value)]
+    if args.no_adapt:
+        out.append("--no-adapt")
+    if args.no_predictor:
+        out.append("--no-predictor")
+    return tuple(out)
+
+
 def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
     """The scenarios the flags describe: the preset's (or one custom run), flags applied.
 
