@@ -121,7 +121,7 @@ class PlantCore:
     # --- commands and physics --------------------------------------------------------------
 
     def _offer(self, arrival: Arrival) -> Fate:
-        fate, cmd, tau = self.gate.offer(arrival.payload, arrival.now_s)
+        fate, cmd, tau = self.gate.offer(arrival.payload, arrival.now_s, arrival.t_s)
         if tau is not None:
             self.command_tau = tau
         if self.record_fates:

@@ -8,7 +8,7 @@ Every payload gets exactly one fate and a counter:
 ones that needed clamping.
 
 Modes:
-    INIT    holding the arm (see :mod:`teleop.sim.hold`) until the first valid command;
+    INIT    holding the arm (see :mod:`teleop.sim.core`) until the first valid command;
     ACTIVE  applying commands;
     HOLD    latched by the watchdog (no valid command for ``max_gap_s`` once commands started)
             or by request; holds the pose latched at that instant. Only an explicit re-arm
@@ -91,9 +91,16 @@ class CommandGate:
         return self.state.mode
 
     def offer(
-        self, payload: bytes, now_s: float
+        self, payload: bytes, now_s: float, at_s: float | None = None
     ) -> tuple[Fate, TorqueCommand | None, np.ndarray | None]:
         """Pass one payload through the gate at time ``now_s`` (same clock as ``stamp``).
+
+        Args:
+            payload: The TorqueCommand bytes as received.
+            now_s: The time ages are measured at, on the clock of the ``stamp`` field, in [s].
+            at_s: The arrival time on the clock :meth:`watchdog` is called with (the plant
+                clock), in [s]; defaults to ``now_s``. They differ in realtime, where ages are
+                measured on the wall clock (``wall_s``) and the watchdog runs on plant time.
 
         Returns:
             (fate, the decoded command or None, the torque to apply from now on or None).
@@ -121,7 +128,7 @@ class CommandGate:
         if clamped:
             c["clamped"] += 1
         self.state.last_applied_seq = cmd.seq
-        self.state.last_valid_s = now_s
+        self.state.last_valid_s = now_s if at_s is None else at_s
         self.state.mode = "ACTIVE"
         self.state.hold_reason = ""
         return ("clamped" if clamped else "applied"), cmd, tau

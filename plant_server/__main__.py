@@ -1,0 +1,8 @@
+"""``python -m plant_server``: the same entry point as ``teleop plant``."""
+
+import sys
+
+from teleop.commands.plant import main
+
+if __name__ == "__main__":
+    sys.exit(main())
