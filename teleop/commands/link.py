@@ -1,0 +1,273 @@
+"""``teleop link``: the latency link process, and ``teleop link get`` / ``set`` to control it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from teleop.errors import ConfigError, DecodeError
+from teleop.link import config_from_settings, parse_assignments, resolve_trace_file
+from teleop.link.config import LinkConfig
+from teleop.link.process import run
+from teleop.link.relay import LinkProcessConfig, one_line
+from teleop.messages import ENCODING, Keys, LinkControl, decode, encode
+from teleop.transport.zenoh_io import (
+    ZenohConfig,
+    add_zenoh_flags,
+    open_session,
+    zenoh_config_from_args,
+)
+
+EFFECT_HELP = (
+    "A change takes effect for every message the link receives after the instant it processes "
+    "the query (in lockstep: from the latest simulated time it has seen); messages already "
+    "queued keep their release times. Relative ramps (ramp_to_s=... ramp_duration_s=...) start "
+    "at that instant."
+)
+KEYS_HELP = (
+    "Keys (see teleop.link.settings): profile, delay_s, steps, ramp_to_s, ramp_duration_s, "
+    "ramp_end_s, ramp_start_s, ramp_from_s, sin_*, trace_*, jitter, jitter_*, loss, loss_p, ge_*, "
+    "dup_p, reorder; trace_file=CSV is read by this command and sent as trace_t_s/trace_delay_s."
+)
+EXIT_HELP = "Exit status: 0 done, 1 no link answered within --timeout, 2 rejected or bad input."
+
+
+class NoLinkAnswerError(Exception):
+    """No link replied on the control key within the timeout."""
+
+
+class LinkRejectedError(Exception):
+    """The link refused the request; the message is its one-line reason."""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``teleop link`` (and its ``get`` / ``set`` actions) to the root parser."""
+    p = sub.add_parser(
+        "link",
+        help="the latency/loss link between operator and plant (and get/set its settings)",
+        description="Without an action: run the link process, cmd/raw -> cmd (or cmd/lockstep) "
+        "and state/raw -> state through the impairment model, one LinkTelemetry per message on "
+        "telemetry/link, runtime control on link/control. Stop with SIGINT or SIGTERM (exit 0; "
+        "--report is written). " + EFFECT_HELP,
+        epilog="Examples: teleop link --listen tcp/127.0.0.1:7447 --set delay_s=0.9 "
+        "--set jitter=normal --set jitter_std_s=0.01;  teleop link set delay_s=0.5 --connect "
+        "tcp/127.0.0.1:7447;  teleop link get --connect tcp/127.0.0.1:7447",
+    )
+    p.add_argument(
+        "--clock",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="realtime: wall clock, messages released at their release time (default); "
+        "lockstep: one CommandBatch per plant tick on cmd/lockstep, nothing sleeps",
+    )
+    p.add_argument("--rate", type=float, default=100.0, help="lockstep tick rate [Hz] (100)")
+    p.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="initial command-path impairment, repeatable (e.g. --set delay_s=0.9). " + KEYS_HELP,
+    )
+    p.add_argument(
+        "--state-set",
+        dest="state_settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="state-path impairment, repeatable, realtime only (default: forward at once)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the impairment model (0)")
+    p.add_argument(
+        "--trace-file",
+        metavar="FILE",
+        help="command-path delay trace, CSV with columns t_s, delay_s; its t = 0 plays at the "
+        "link's start (or at --set trace_start_s=S)",
+    )
+    p.add_argument("--report", metavar="FILE", help="write the JSON report here at exit")
+    p.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="lockstep: longest wait [s] for the next state/command once started (10)",
+    )
+    add_zenoh_flags(p)
+    p.set_defaults(func=run_process)
+
+    actions = p.add_subparsers(dest="action", metavar="{get,set}", parser_class=type(p))
+    g = actions.add_parser(
+        "get",
+        help="print the running link's settings as JSON",
+        description="Query link/control and print the settings in force as JSON. " + EXIT_HELP,
+    )
+    _client_flags(g)
+    g.set_defaults(func=run_get)
+    s = actions.add_parser(
+        "set",
+        help="change the running link's settings",
+        description="Change the running link's command-path settings; prints the change "
+        "(effective time on the link's clock, requested, changed key: [old, new]) and the "
+        "settings now in force, as JSON. " + EFFECT_HELP + " " + EXIT_HELP,
+        epilog=KEYS_HELP + " Example: teleop link set ramp_to_s=0.3 ramp_duration_s=5",
+    )
+    s.add_argument("assignments", nargs="+", metavar="KEY=VALUE", help="settings to change")
+    _client_flags(s)
+    s.set_defaults(func=run_set)
+
+
+def _client_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--timeout", type=float, default=2.0, metavar="S", help="wait this long for a link (2)"
+    )
+    add_zenoh_flags(parser)
+    # A zenoh flag given before the action (teleop link --connect X set ...) must survive:
+    # argparse copies every default of the action's parser over the values parsed before it.
+    probe = argparse.ArgumentParser(add_help=False)
+    add_zenoh_flags(probe)
+    zenoh_dests = {a.dest for a in probe._actions}
+    for action in parser._actions:
+        if action.dest in zenoh_dests:
+            action.default = argparse.SUPPRESS
+
+
+# -- the process -----------------------------------------------------------------------------------
+
+
+def config_from_args(args: argparse.Namespace) -> LinkProcessConfig:
+    """The process configuration the flags describe.
+
+    Raises:
+        ConfigError: a flag or setting is invalid (named in the message).
+    """
+    settings = parse_assignments(_words(args.settings))
+    if args.trace_file is not None:
+        if "trace_file" in settings:
+            raise ConfigError("--trace-file", args.trace_file, "also given as --set trace_file")
+        settings["trace_file"] = args.trace_file
+    command = config_from_settings(resolve_trace_file(settings), at_s=0.0)
+    state_settings = parse_assignments(_words(args.state_settings))
+    state = config_from_settings(resolve_trace_file(state_settings), at_s=0.0)
+    if args.clock == "lockstep" and state != LinkConfig():
+        raise ConfigError("--state-set", " ".join(args.state_settings), "realtime only")
+    return LinkProcessConfig(
+        keys=Keys(args.prefix),
+        clock=args.clock,
+        rate_hz=args.rate,
+        command=command,
+        state=state,
+        seed=args.seed,
+        lockstep_timeout_s=args.lockstep_timeout,
+        report_path=args.report,
+    )
+
+
+def _words(items: list[str]) -> list[str]:
+    return [w for item in items for w in item.split()]
+
+
+def run_process(args: argparse.Namespace) -> int:
+    """Run the link until SIGINT/SIGTERM; 0 on a clean stop."""
+    config = config_from_args(args)
+    run(config, zenoh_config_from_args(args))
+    return 0
+
+
+# -- the control clients ---------------------------------------------------------------------------
+
+
+def query_link(
+    zenoh_config: ZenohConfig, keys: Keys, request: LinkControl, timeout_s: float
+) -> LinkControl:
+    """Send one request to ``link/control`` and return the link's reply.
+
+    Retries while no queryable is known yet (a fresh session learns the link's declarations a
+    moment after it connects); a get without replies reached no link, so retrying never applies
+    a change twice.
+
+    Raises:
+        NoLinkAnswerError: nothing answered within ``timeout_s`` [s].
+        LinkRejectedError: the link refused the request (its one-line reason).
+        TeleopError: the session cannot open.
+    """
+    deadline = time.monotonic() + timeout_s
+    payload = encode(request)
+    with open_session(zenoh_config) as session:
+        while (left := deadline - time.monotonic()) > 0:
+            for r in session.get(
+                keys.link_control, payload=payload, encoding=ENCODING, timeout=left
+            ):
+                if r.ok is not None:
+                    try:
+                        return decode(r.ok.payload.to_bytes(), expected=LinkControl)
+                    except DecodeError as e:
+                        raise LinkRejectedError(f"unreadable reply from the link: {e}") from None
+                reason = r.err.payload.to_string()
+                if reason == "Timeout":  # Zenoh's own error when the queryable stays silent
+                    raise NoLinkAnswerError
+                raise LinkRejectedError(one_line(reason))
+            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+    raise NoLinkAnswerError
+
+
+def _request(op: str, settings: dict[str, object]) -> LinkControl:
+    return LinkControl(seq=0, t_s=time.monotonic(), wall_s=time.time(), op=op, settings=settings)
+
+
+def _client(args: argparse.Namespace, call) -> int:
+    name = f"teleop link {args.action}"
+    keys = Keys(args.prefix)
+    if not (args.timeout > 0):
+        print(f"{name}: error: --timeout={args.timeout}: must be > 0 [s]", file=sys.stderr)
+        return 2
+    try:
+        return call(zenoh_config_from_args(args), keys)
+    except NoLinkAnswerError:
+        print(
+            f"{name}: error: no link answered on {keys.link_control} within {args.timeout:g} s",
+            file=sys.stderr,
+        )
+        return 1
+    except LinkRejectedError as e:
+        print(f"{name}: error: the link rejected it: {e}", file=sys.stderr)
+        return 2
+
+
+def run_get(args: argparse.Namespace) -> int:
+    """Print the link's settings as JSON."""
+
+    def call(zcfg: ZenohConfig, keys: Keys) -> int:
+        reply = query_link(zcfg, keys, _request("get", {}), args.timeout)
+        print(json.dumps(_plain(reply.settings), indent=2))
+        return 0
+
+    return _client(args, call)
+
+
+def run_set(args: argparse.Namespace) -> int:
+    """Apply KEY=VALUE changes; print the change record and the settings now in force."""
+    changes = resolve_trace_file(parse_assignments(args.assignments))
+    try:
+        request = _request("set", changes)
+    except DecodeError as e:
+        print(f"teleop link set: error: {e}", file=sys.stderr)
+        return 2
+
+    def call(zcfg: ZenohConfig, keys: Keys) -> int:
+        start = time.monotonic()
+        before = query_link(zcfg, keys, _request("get", {}), args.timeout)
+        left = args.timeout - (time.monotonic() - start)
+        after = query_link(zcfg, keys, request, max(left, 0.1))
+        old, new = _plain(before.settings), _plain(after.settings)
+        changed = {k: [old.get(k), new.get(k)] for k in {**old, **new} if old.get(k) != new.get(k)}
+        record = {"effective_s": after.t_s, "requested": _plain(changes), "changed": changed}
+        print(json.dumps({"change": record, "settings": new}, indent=2))
+        return 0
+
+    return _client(args, call)
+
+
+def _plain(settings) -> dict[str, object]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}

@@ -1,0 +1,492 @@
+"""The ``teleop link`` process and its ``get``/``set`` clients.
+
+The integration tests start a real link (``tests/procs.py``) and talk to it over real Zenoh on
+loopback, ports 7750-7799, one port per test. A test client plays the operator (TorqueCommands on
+``cmd/raw`` at 100 Hz) and, in lockstep, the plant. The first tests drive :class:`LinkRelay`
+directly with an in-memory outlet (no Zenoh).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from procs import Procs, wait_until
+
+from teleop.cli import main as cli_main
+from teleop.clock import WallClock
+from teleop.link import LinkModel, config_from_settings
+from teleop.link.relay import LinkProcessConfig, LinkRelay, Outlet, wire_settings
+from teleop.link.ticks import release_for_tick
+from teleop.messages import (
+    CommandBatch,
+    JointState,
+    Keys,
+    LinkControl,
+    LinkTelemetry,
+    TorqueCommand,
+    decode,
+    encode,
+)
+from teleop.transport.zenoh_io import ZenohConfig, open_session, wait_for_liveliness
+
+KEYS = Keys()
+RATE_HZ = 100.0
+
+
+def command(seq: int, t_s: float, state_seq: int = -1) -> bytes:
+    tau = np.linspace(-1.0, 1.0, 7) * (seq % 5)
+    return encode(TorqueCommand(seq=seq, t_s=t_s, wall_s=time.time(), tau=tau, state_seq=state_seq))
+
+
+def joint_state(seq: int, t_s: float) -> bytes:
+    z = np.zeros(7)
+    return encode(
+        JointState(
+            seq=seq, t_s=t_s, wall_s=time.time(), q=z, qd=z, tau_applied=z, mode="INIT",
+            last_cmd_seq=-1,
+        )
+    )  # fmt: skip
+
+
+def link_control(op: str, settings: dict) -> bytes:
+    return encode(LinkControl(seq=0, t_s=0.0, wall_s=time.time(), op=op, settings=settings))
+
+
+# -- the relay without Zenoh -----------------------------------------------------------------------
+
+
+class Sink:
+    """An in-memory outlet that keeps what the relay publishes."""
+
+    def __init__(self) -> None:
+        self.command: list[bytes] = []
+        self.state: list[bytes] = []
+        self.telemetry: list[LinkTelemetry] = []
+        self.changes: list[LinkControl] = []
+
+    def outlet(self) -> Outlet:
+        return Outlet(
+            command=self.command.append,
+            state=self.state.append,
+            telemetry=lambda b: self.telemetry.append(decode(b, expected=LinkTelemetry)),
+            changes=lambda b: self.changes.append(decode(b, expected=LinkControl)),
+        )
+
+
+def test_relay_lockstep_batches_equal_the_model_and_control_round_trips():
+    settings = {"delay_s": 0.03, "jitter": "normal", "jitter_std_s": 0.02, "loss_p": 0.2}
+    config = LinkProcessConfig(clock="lockstep", command=config_from_settings(settings), seed=5)
+    sink = Sink()
+    relay = LinkRelay(config, sink.outlet(), clock=None)
+    model = LinkModel(config_from_settings(settings), seed=5)
+    for k in range(100):
+        relay.lockstep_state(joint_state(k, k / RATE_HZ))
+        payload = command(k, k / RATE_HZ, state_seq=k)
+        relay.lockstep_command(payload)
+        model.submit(payload, k / RATE_HZ, k)
+        expected = release_for_tick(model, float(k + 1) / RATE_HZ)
+        batch = decode(sink.command[-1], expected=CommandBatch)
+        assert batch.seq == k and batch.up_to_s == float(k + 1) / RATE_HZ
+        assert batch.release_s == tuple(d.release_s for d in expected)
+        assert batch.commands == tuple(d.payload for d in expected)
+    assert len(sink.command) == 100 and len(sink.state) == 100
+    assert any(t.fate == "dropped" and t.realized_delay_s is None for t in sink.telemetry)
+
+    # steps are a nested list in the model's settings: they cross the wire as "t:d,..."
+    reply = decode(relay.control(link_control("set", {"steps": "0:0.1,2:0.4"})), LinkControl)
+    assert reply.settings["steps"] == "0.0:0.1,2.0:0.4"
+    assert config_from_settings(dict(reply.settings)) == relay.models["command"].config
+    assert sink.changes[-1].op == "set" and sink.changes[-1].t_s == relay.sim_time_s
+    assert wire_settings(relay.models["command"].settings()) == dict(reply.settings)
+
+
+def test_relay_rejects_bad_control_with_one_line():
+    from teleop.link.relay import ControlRejectedError
+
+    relay = LinkRelay(LinkProcessConfig(), Sink().outlet(), clock=WallClock())
+    for payload in (b"\x81\xa1v\x01", link_control("set", {"delay_s": -1}), b""):
+        with pytest.raises(ControlRejectedError) as info:
+            relay.control(payload)
+        assert "\n" not in str(info.value) and str(info.value)
+    assert relay.models["command"].settings()["delay_s"] == 0.0  # nothing changed
+    get = decode(relay.control(None), expected=LinkControl)
+    assert get.op == "get" and get.settings["delay_s"] == 0.0
+
+
+# -- the command line ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["link", "--help"], ["--clock", "--state-set", "--lockstep-timeout", "takes effect"]),
+        (["link", "set", "--help"], ["KEY=VALUE", "--timeout", "takes effect", "ramp_to_s"]),
+        (["link", "get", "--help"], ["--timeout", "--connect"]),
+    ],
+)
+def test_help(capsys, argv, needles):
+    with pytest.raises(SystemExit) as info:
+        cli_main(argv)
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    for needle in needles:
+        assert needle in " ".join(out.split()), needle
+
+
+def test_bad_flags_are_one_line_exit_2(capsys):
+    assert cli_main(["link", "--set", "delay_s=-1"]) == 2
+    assert cli_main(["link", "--clock", "lockstep", "--state-set", "delay_s=0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "delay_s" in err[0] and "--state-set" in err[1]
+
+
+# -- integration -----------------------------------------------------------------------------------
+
+
+def endpoint(port: int) -> str:
+    assert 7750 <= port <= 7799
+    return f"tcp/127.0.0.1:{port}"
+
+
+def start_link(procs: Procs, port: int, *args: str):
+    proc = procs.start("link", "--listen", endpoint(port), *args, name=f"link-{port}")
+    wait_until(lambda: "listening" in proc.log_text() or not proc.alive(), 20, what="link up")
+    assert proc.alive(), proc.log_text()
+    return proc
+
+
+def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "teleop.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+
+
+class Client:
+    """A test peer: publishes on cmd/raw and state/raw, records what the link sends."""
+
+    def __init__(self, port: int) -> None:
+        self.session = open_session(ZenohConfig(connect=(endpoint(port),)))
+        self.cmd: list[tuple[float, bytes]] = []  # (receive time on time.monotonic, payload)
+        self.state: queue.Queue[bytes] = queue.Queue()
+        self.batches: queue.Queue[bytes] = queue.Queue()
+        self.telemetry: list[LinkTelemetry] = []
+        self.changes: list[LinkControl] = []
+        s = self.session
+        s.declare_subscriber(
+            KEYS.command, lambda x: self.cmd.append((time.monotonic(), x.payload.to_bytes()))
+        )
+        s.declare_subscriber(KEYS.state, lambda x: self.state.put(x.payload.to_bytes()))
+        s.declare_subscriber(
+            KEYS.command_lockstep, lambda x: self.batches.put(x.payload.to_bytes())
+        )
+        s.declare_subscriber(
+            KEYS.link_telemetry,
+            lambda x: self.telemetry.append(decode(x.payload.to_bytes(), LinkTelemetry)),
+        )
+        s.declare_subscriber(
+            KEYS.link_changes,
+            lambda x: self.changes.append(decode(x.payload.to_bytes(), LinkControl)),
+        )
+        block = zenoh.CongestionControl.BLOCK
+        self.pub_cmd = s.declare_publisher(KEYS.command_raw, congestion_control=block)
+        self.pub_state = s.declare_publisher(KEYS.state_raw, congestion_control=block)
+        wait_for_liveliness(s, [KEYS.link_alive], timeout_s=10.0)
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.session.close()  # ends the callback threads
+
+    def send_commands(self, n: int, first_seq: int = 0, stop: threading.Event | None = None):
+        """Publish TorqueCommands at 100 Hz, ``t_s`` = time.monotonic(); the payloads sent."""
+        clock, sent = WallClock(), []
+        for k in range(n):
+            if stop is not None and stop.is_set():
+                break
+            clock.sleep_until(k / RATE_HZ)
+            payload = command(first_seq + k, time.monotonic())
+            self.pub_cmd.put(payload)
+            sent.append(payload)
+        return sent
+
+    def delivered(self, channel: str = "command") -> list[LinkTelemetry]:
+        return [t for t in self.telemetry if t.channel == channel and t.fate == "delivered"]
+
+
+def seqs(payloads: list[bytes]) -> list[int]:
+    return [decode(p, expected=TorqueCommand).seq for p in payloads]
+
+
+def read_report(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def check_consistent(channel: dict) -> None:
+    c = channel
+    assert c["submitted"] == c["delivered"] + c["dropped"] + c["queued"], c
+
+
+@pytest.mark.integration
+def test_constant_delay_is_realized_within_a_few_ms(tmp_path):
+    report = tmp_path / "link.json"
+    with Procs() as procs:
+        link = start_link(procs, 7750, "--set", "delay_s=0.2", "--report", str(report))
+        with Client(7750) as client:
+            sent = client.send_commands(150)
+            state = joint_state(0, 1.0)
+            client.pub_state.put(state)
+            assert client.state.get(timeout=5) == state  # no state impairment: at once
+            wait_until(lambda: len(client.cmd) >= 150, 5, what="all commands")
+            time.sleep(0.1)
+        assert procs.stop(link, sig=signal.SIGTERM) == 0
+    got = [p for _, p in client.cmd]
+    assert got == sent  # the exact bytes, in order, none lost or added
+    end_to_end = np.array([t - decode(p, TorqueCommand).t_s for t, p in client.cmd])
+    assert abs(np.median(end_to_end) - 0.2) < 2e-3, np.median(end_to_end)
+    assert np.percentile(end_to_end, 95) < 0.2 + 5e-3
+    tele = client.delivered()
+    assert len(tele) == 150 and all(t.configured_delay_s == 0.2 for t in tele)
+    err = np.array([t.realized_delay_s - t.configured_delay_s for t in tele])
+    assert err.min() >= 0.0 and np.median(err) < 1e-3 and np.percentile(err, 95) < 5e-3
+    r = read_report(report)
+    cmd = r["channels"]["command"]
+    assert (cmd["submitted"], cmd["delivered"], cmd["queued"]) == (150, 150, 0)
+    assert abs(cmd["mean_configured_delay_s"] - 0.2) < 1e-12
+    assert 0.2 <= cmd["mean_realized_delay_s"] < 0.2 + 2e-3
+    assert r["channels"]["state"]["delivered"] == 1
+
+
+@pytest.mark.integration
+def test_jitter_keeps_fifo_unless_reordering_is_enabled():
+    """Acceptance (f): FIFO under jitter never reorders; with reorder=true some overtake."""
+    port = 7752
+    with Procs() as procs:
+        start_link(procs, port, "--set", "delay_s=0.1", "--set", "jitter_std_s=0.03", "--seed", "1")
+        with Client(port) as client:
+            fifo = client.send_commands(150)
+            wait_until(lambda: len(client.cmd) >= 150, 5, what="FIFO batch")
+            done = run_cli("link", "set", "reorder=true", "--connect", endpoint(port))
+            assert done.returncode == 0, done.stderr
+            client.send_commands(150, first_seq=1000)
+            wait_until(lambda: len(client.cmd) >= 300, 5, what="reordering batch")
+    got = seqs([p for _, p in client.cmd])
+    assert got[:150] == seqs(fifo)  # strictly increasing: nothing overtook
+    later = got[150:]
+    assert sorted(later) == list(range(1000, 1150))
+    inversions = sum(b < a for a, b in zip(later, later[1:], strict=False))
+    assert inversions > 10, inversions
+
+
+@pytest.mark.integration
+def test_realized_delay_distribution_matches_the_configured_one():
+    """Normal jitter, seed 7, reordering on: configured delays are the model's exact draws,
+    their empirical CDF passes a KS test, and realized − configured stays small."""
+    port = 7754
+    settings = {"delay_s": 0.1, "jitter": "normal", "jitter_std_s": 0.02, "reorder": "true"}
+    with Procs() as procs:
+        start_link(procs, port, *[f"--set={k}={v}" for k, v in settings.items()], "--seed", "7")
+        with Client(port) as client:
+            n = 300
+            client.send_commands(n)
+            wait_until(lambda: len(client.delivered()) >= n, 5, what="telemetry")
+    tele = sorted(client.delivered(), key=lambda t: t.msg_seq)
+    configured = np.array([t.configured_delay_s for t in tele])
+    model = LinkModel(config_from_settings(settings), seed=7)
+    draws = [model.submit(b"", k * 0.01, k)[0].realized_delay_s for k in range(n)]
+    assert configured.tolist() == draws  # same seed, same delays
+
+    def cdf(x: float) -> float:  # N(0.1, 0.02²); P(delay < 0) is negligible (5σ)
+        return 0.5 * (1.0 + math.erf((x - 0.1) / (0.02 * math.sqrt(2.0))))
+
+    def ks(sample: np.ndarray) -> float:
+        x = np.sort(sample)
+        f = np.array([cdf(v) for v in x])
+        i = np.arange(1, len(x) + 1)
+        return float(max(np.max(i / len(x) - f), np.max(f - (i - 1) / len(x))))
+
+    bound = 1.63 / math.sqrt(n)  # KS critical value at alpha = 0.01
+    realized = np.array([t.realized_delay_s for t in tele])
+    assert ks(configured) < bound and ks(realized) < bound
+    err = realized - configured
+    assert err.min() >= 0 and np.median(err) < 1e-3 and np.percentile(err, 95) < 5e-3, err
+
+
+@pytest.mark.integration
+def test_runtime_set_ramp_get_and_rejection():
+    port = 7756
+    with Procs() as procs:
+        start_link(procs, port, "--set", "delay_s=0.1")
+        with Client(port) as client:
+            stop = threading.Event()
+            sender = threading.Thread(target=client.send_commands, args=(100_000, 0, stop))
+            sender.start()
+            try:
+                time.sleep(0.5)
+                done = run_cli("link", "set", "delay_s=0.5", "--connect", endpoint(port))
+                assert done.returncode == 0, done.stderr
+                out = json.loads(done.stdout)
+                step_s = out["change"]["effective_s"]
+                assert out["change"]["changed"]["delay_s"] == [0.1, 0.5]
+                assert out["settings"]["delay_s"] == 0.5
+                time.sleep(0.3)
+
+                got = run_cli("link", "get", "--connect", endpoint(port))
+                assert got.returncode == 0, got.stderr
+                assert json.loads(got.stdout) == out["settings"]
+
+                done = run_cli(
+                    "link", "set", "ramp_to_s=0.2", "ramp_duration_s=1", "--connect",
+                    endpoint(port),
+                )  # fmt: skip
+                assert done.returncode == 0, done.stderr
+                ramp = json.loads(done.stdout)["settings"]
+                ramp_s = ramp["ramp_start_s"]
+                assert ramp["profile"] == "ramp" and ramp["ramp_from_s"] == 0.5
+                assert ramp["ramp_end_s"] == pytest.approx(ramp_s + 1.0)
+
+                bad = run_cli("link", "set", "delay_s=-1", "--connect", endpoint(port))
+                assert bad.returncode == 2
+                lines = bad.stderr.strip().splitlines()
+                assert len(lines) == 1 and "delay_s" in lines[0], bad.stderr
+                time.sleep(1.4)  # through the end of the ramp
+            finally:
+                stop.set()
+                sender.join()
+            wait_until(lambda: len(client.changes) >= 2, 5, what="link/changes")
+            time.sleep(0.6)  # let the queue drain
+    first, second = client.changes[:2]
+    assert first.op == "set" and first.t_s == step_s and first.settings["delay_s"] == 0.5
+    assert second.t_s == ramp_s and second.settings["profile"] == "ramp"
+    assert len(client.changes) == 2  # the rejected set changed nothing
+
+    def expected_delay(t_recv: float) -> float:
+        if t_recv < step_s:
+            return 0.1
+        if t_recv < ramp_s:
+            return 0.5
+        return 0.5 + (0.2 - 0.5) * min(1.0, (t_recv - ramp_s) / 1.0)
+
+    tele = client.delivered()
+    checked = 0
+    for t in tele:
+        t_recv = t.t_s - t.realized_delay_s  # forward time − (forward − receive)
+        if min(abs(t_recv - step_s), abs(t_recv - ramp_s)) < 1e-3:
+            continue  # too close to a change instant to tell from the float arithmetic
+        assert t.configured_delay_s == pytest.approx(expected_delay(t_recv), abs=1e-6), t
+        checked += 1
+    assert checked > 250
+    assert any(t.configured_delay_s == 0.2 for t in tele)  # past the end of the ramp
+
+
+@pytest.mark.integration
+def test_set_without_a_link_fails_within_the_timeout():
+    start = time.monotonic()
+    done = run_cli("link", "set", "delay_s=0.5", "--connect", endpoint(7758), "--timeout", "1")
+    elapsed = time.monotonic() - start
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no link" in lines[0], done.stderr
+    assert elapsed < 6.0  # 1 s of timeout plus interpreter start-up
+
+
+@pytest.mark.integration
+def test_lockstep_batches_are_the_in_process_models(tmp_path):
+    port = 7760
+    report = tmp_path / "link.json"
+    settings = {
+        "delay_s": 0.05,
+        "jitter_std_s": 0.02,
+        "reorder": "true",
+        "loss_p": 0.1,
+        "dup_p": 0.1,
+    }
+    flags = [f"--set={k}={v}" for k, v in settings.items()]
+    with Procs() as procs:
+        link = start_link(procs, port, "--clock", "lockstep", "--seed", "3", *flags, "--report",
+                          str(report))  # fmt: skip
+        model = LinkModel(config_from_settings(settings), seed=3)
+        n = 200
+        with Client(port) as client:
+            for k in range(n):
+                t_k = k / RATE_HZ
+                state = joint_state(k, t_k)
+                client.pub_state.put(state)
+                assert client.state.get(timeout=5) == state  # step 2: the same bytes
+                payload = command(k, t_k, state_seq=k)
+                client.pub_cmd.put(payload)
+                batch = decode(client.batches.get(timeout=5), expected=CommandBatch)
+                model.submit(payload, t_k, k)
+                expected = release_for_tick(model, up_to_s=float(k + 1) / RATE_HZ)
+                assert (batch.seq, batch.t_s, batch.up_to_s) == (k, t_k, float(k + 1) / RATE_HZ)
+                assert batch.release_s == tuple(d.release_s for d in expected)
+                assert batch.commands == tuple(d.payload for d in expected)
+            assert client.batches.empty()
+        assert procs.stop(link, sig=signal.SIGTERM) == 0
+    counters = model.counters()
+    cmd = read_report(report)["channels"]["command"]
+    check_consistent(cmd)
+    assert cmd["model_counters"] == counters.as_dict()
+    assert counters.dropped > 0 and counters.duplicated > 0 and counters.queued > 0
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize(
+    ("port", "publish", "message"),
+    [
+        (7762, "junk-command", "undecodable command"),
+        (7763, "one-state", "--lockstep-timeout"),
+    ],
+)
+def test_lockstep_stops_with_one_line(port, publish, message):
+    with Procs() as procs:
+        link = start_link(procs, port, "--clock", "lockstep", "--lockstep-timeout", "0.5")
+        with Client(port) as client:
+            if publish == "junk-command":
+                client.pub_cmd.put(b"not msgpack")
+            else:
+                client.pub_state.put(joint_state(0, 0.0))
+            wait_until(lambda: not link.alive(), 10, what="the link to exit")
+    assert link.popen.returncode == 2
+    errors = [ln for ln in link.log_text().splitlines() if "error" in ln]
+    assert len(errors) == 1 and message in errors[0], link.log_text()
+    assert "Traceback" not in link.log_text()
+
+
+@pytest.mark.integration
+def test_sigterm_writes_a_consistent_report(tmp_path):
+    port = 7764
+    report = tmp_path / "link.json"
+    with Procs() as procs:
+        flags = ["--set", "delay_s=1.0", "--set", "loss_p=0.3", "--seed", "2"]
+        link = start_link(procs, port, *flags, "--report", str(report))
+        with Client(port) as client:
+            client.pub_cmd.put(b"\x00 not a command")
+            sent = client.send_commands(100)
+            time.sleep(0.3)  # the first few are out, most are still queued
+        assert procs.stop(link, sig=signal.SIGTERM) == 0
+    assert "Traceback" not in link.log_text()
+    r = read_report(report)
+    cmd = r["channels"]["command"]
+    check_consistent(cmd)
+    assert cmd["submitted"] == len(sent) + 1 and cmd["undecodable"] == 1
+    assert cmd["dropped"] > 0 and cmd["queued"] > 0
+    assert cmd["model_counters"]["submitted"] == cmd["submitted"]
+    dropped = [t for t in client.telemetry if t.fate == "dropped"]
+    # the junk payload has no seq, so no telemetry, whatever its fate
+    assert len(dropped) in (cmd["dropped"], cmd["dropped"] - 1)
+    assert all(t.realized_delay_s is None for t in dropped)
