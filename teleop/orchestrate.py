@@ -224,7 +224,9 @@ def run(settings: DemoSettings, startup_timeout_s: float = 30.0) -> dict[str, ob
             deadline = time.monotonic() + budget
             while operator.poll() is None:
                 for role in ("plant", "link", "viewer"):
-                    if children.procs[role].poll() is not None:
+                    code = children.procs[role].poll()
+                    # In lockstep the plant ends by itself after its last tick (exit 0).
+                    if code is not None and (code != 0 or role != "plant"):
                         raise TeleopError(f"the {role} exited early: {children.log_tail(role)}")
                 if time.monotonic() > deadline:
                     raise TeleopError(f"the operator did not finish within {budget:.0f} s")

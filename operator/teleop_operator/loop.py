@@ -141,7 +141,7 @@ def run_operator(
     wall_clock = clock or WallClock()
     origin_s = 0.0  # realtime: the operator clock at the first state is t = 0
     seq = 0
-    while True:
+    while not (lockstep and stats.ticks >= n_ticks):
         payload = transport.recv_state(config.state_timeout_s)
         if payload is None:
             raise TeleopError(f"no joint state received for {config.state_timeout_s:g} s")
@@ -162,16 +162,20 @@ def run_operator(
                 duration = run_duration_s(scenario, traj)
             controller = DelayAdaptiveController(arm, traj, cfg, gravity_hold(arm, state.q))
         t = state.t_s if lockstep else wall_clock.now_s() - origin_s
-        if (lockstep and stats.ticks >= n_ticks) or (not lockstep and t > duration):
+        if not lockstep and t > duration:
             break
         c0 = time.perf_counter()
-        out = controller.step(t, x)
+        out = controller.compute(t, x)
         cpu = time.perf_counter() - c0
+        # Lockstep: the command leaves at its tick. Realtime: when it actually leaves, after
+        # the compute time, so the input history holds true send times.
+        sent_at = t if lockstep else max(wall_clock.now_s() - origin_s, t + 1e-9)
         wall_s = wall_time_s()
         transport.send_command(
-            encode(TorqueCommand(seq=seq, t_s=t, wall_s=wall_s, tau=out.tau_sent,
+            encode(TorqueCommand(seq=seq, t_s=sent_at, wall_s=wall_s, tau=out.tau_sent,
                                  state_seq=state.seq))
         )  # fmt: skip
+        controller.commit(sent_at, out.tau_sent)
         if cpu > period:
             stats.deadline_misses += 1
         q_ref = traj.derivative(t, 0)

@@ -162,8 +162,12 @@ class DelayAdaptiveController:
         )
         return float(np.linalg.norm(res.x_end - x))
 
-    def step(self, t_s: float, x: np.ndarray) -> ControlOutput:
-        """Compute the command for time ``t_s`` from the measured state ``x`` = [q, q̇] (14,)."""
+    def compute(self, t_s: float, x: np.ndarray) -> ControlOutput:
+        """The command for time ``t_s`` from the measured state ``x`` = [q, q̇] (14,).
+
+        Updates D̂ and the state history; the command enters the input history only with
+        :meth:`commit` (or use :meth:`step`, which does both at ``t_s``).
+        """
         cfg = self.config
         x = np.array(x, dtype=float)
         if self._last_t is not None and not t_s > self._last_t:
@@ -172,15 +176,29 @@ class DelayAdaptiveController:
         err = 0.0
         if cfg.use_predictor and cfg.adapt:
             err = self._adapt(t_s, x)
+        self._last_t = t_s
         horizon = self.delay_estimate_s if cfg.use_predictor else 0.0
         x_pred = predict(self.arm, x, t_s, horizon, self.history, cfg.predictor_max_step_s)
         q_r, qd_r, qdd_r = self.trajectory.sample(t_s + horizon)
         tau = kappa(self.arm, x_pred, q_r, qd_r, qdd_r, cfg.k1, cfg.k2)
         lim = self.arm.effort_limit_Nm
         sent = np.clip(tau, -lim, lim) if np.all(np.isfinite(tau)) else self.history.value(t_s)
-        self.history.append(t_s, sent)
-        self._last_t = t_s
-        return ControlOutput(tau, sent, horizon if cfg.use_predictor else 0.0, err, x_pred)
+        return ControlOutput(tau, sent, horizon, err, x_pred)
+
+    def commit(self, sent_at_s: float, tau_sent: np.ndarray) -> None:
+        """Record that ``tau_sent`` left for the plant at ``sent_at_s`` (≥ the tick's time).
+
+        In simulated time the command leaves at its tick; in realtime a process commits it at
+        the instant it actually sends it, after the compute time, so that the held-input
+        history (and with it the predictor and the replay) holds the true send times.
+        """
+        self.history.append(sent_at_s, tau_sent)
+
+    def step(self, t_s: float, x: np.ndarray) -> ControlOutput:
+        """:meth:`compute` and :meth:`commit` at ``t_s``: one tick in simulated time."""
+        out = self.compute(t_s, x)
+        self.commit(t_s, out.tau_sent)
+        return out
 
 
 def gravity_hold(arm: ArmModel, q: np.ndarray) -> np.ndarray:
