@@ -1,0 +1,210 @@
+"""The networked testbed, end to end: real processes over real Zenoh on loopback.
+
+(a) lockstep demos reproduce the in-process experiment bit for bit; (b) a realtime demo
+converges and tracks, and its recording reads back; (c) a runtime delay ramp set with
+``teleop link set`` is followed by D̂, and a step larger than max_gap sends the plant to HOLD,
+which a re-arm leaves; (d) killing the operator sends the plant to HOLD near the latched pose,
+and a restarted operator resumes after re-arm. Ports 7850-7899.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from teleop.experiment.closed_loop import run
+from teleop.experiment.reference import reference_for
+from teleop.experiment.scenario import preset
+from teleop.experiment.trace import RunTrace
+from teleop.messages import (
+    ControllerTelemetry,
+    JointState,
+    Keys,
+    PlantControl,
+    PlantStatus,
+    decode,
+    encode,
+)
+from teleop.transport.zenoh_io import ZenohConfig, open_session
+from tests.procs import Procs, wait_until
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+KEYS = Keys()
+
+
+def ep(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def demo(tmp_path, *args: str, port: int) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "teleop.cli", "demo", *args, "--out", str(tmp_path),
+         "--base-port", str(port)],
+        capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name, port", [("paper-under", 7850), ("paper-over", 7855)])
+def test_a_lockstep_demo_reproduces_the_in_process_run_exactly(tmp_path, arm, name, port):
+    out = demo(tmp_path, name, "--clock", "lockstep", "--no-figures", port=port)
+    assert out.returncode == 0, out.stderr + out.stdout
+    got = RunTrace.read_csv(tmp_path / f"{name}-lockstep" / "timeseries.csv")
+    scenario = preset(name)[0]
+    ref = run(arm, scenario, reference_for(scenario)).trace
+    for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "delay_estimate_s"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(ref, field), err_msg=field)
+    metrics = json.loads((tmp_path / f"{name}-lockstep" / "metrics.json").read_text())
+    assert metrics["plant"]["applied"] == metrics["plant"]["received"] > 0
+    assert metrics["link"]["channels"]["command"]["dropped"] == 0
+
+
+def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
+    from teleop.viz.readback import entity_paths, has_blueprint, scalar_series
+
+    out = demo(tmp_path, "paper-under", port=7860)
+    assert out.returncode == 0, out.stderr + out.stdout
+    run_dir = tmp_path / "paper-under-realtime"
+    m = json.loads((run_dir / "metrics.json").read_text())
+    d_eff = m["delay_effective_s"]
+    assert d_eff is not None and abs(d_eff - 0.9) < 0.005
+    assert abs(m["delay_final_s"] - d_eff) <= 0.01
+    assert m["rms_error_last3s_rad"] <= 0.02
+    assert not m["diverged"]
+    assert m["plant"]["invalid"] == 0 and m["plant"]["stale"] == 0
+    rrd = run_dir / "recording.rrd"
+    paths = set(entity_paths(rrd))
+    for entity in ("/joints/right_s0/q", "/joints/right_s0/q_ref", "/delay/estimate",
+                   "/delay/true", "/torque/commanded/right_w2", "/torque/applied/right_e1",
+                   "/link/realized_delay_s"):  # fmt: skip
+        assert entity in paths, entity
+    assert any(p.startswith("/world/baxter/") for p in paths)
+    assert has_blueprint(rrd)
+    _, d_hat = scalar_series(rrd, "/delay/estimate")
+    assert abs(float(np.ravel(d_hat)[-1]) - m["delay_final_s"]) < 0.02
+
+
+class Watcher:
+    """A test client: records the operator's telemetry and the plant's states."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.telemetry: list[ControllerTelemetry] = []
+        self.states: list[JointState] = []
+        self._subs = [
+            session.declare_subscriber(KEYS.controller_telemetry, self._on_tel),
+            session.declare_subscriber(KEYS.state_raw, self._on_state),
+        ]
+        self.session = session
+
+    def _on_tel(self, s):
+        self.telemetry.append(decode(s.payload.to_bytes(), expected=ControllerTelemetry))
+
+    def _on_state(self, s):
+        self.states.append(decode(s.payload.to_bytes(), expected=JointState))
+
+    def plant(self, op: str) -> PlantStatus:
+        req = encode(PlantControl(seq=0, t_s=0.0, wall_s=time.time(), op=op))
+        for reply in self.session.get(KEYS.plant_control, payload=req, timeout=2.0):
+            if reply.ok is not None:
+                return decode(reply.ok.payload.to_bytes(), expected=PlantStatus)
+        raise AssertionError("no plant reply")
+
+
+def start_trio(procs: Procs, port: int, delay: float, operator_args: list[str],
+               plant_args: list[str] = ()):  # fmt: skip
+    """Plant, link and operator in a full mesh; each also connects to the watcher (port + 9)."""
+    watcher = ("--connect", ep(port + 9))
+    plant = procs.start("plant", "--listen", ep(port), "--max-gap", "0.2", *plant_args,
+                        *watcher, name="plant")  # fmt: skip
+    link = procs.start("link", "--listen", ep(port + 1), "--connect", ep(port),
+                       "--set", f"delay_s={delay}", *watcher, name="link")  # fmt: skip
+    operator = procs.start("operator", *operator_args, "--listen", ep(port + 2), "--connect",
+                           ep(port), "--connect", ep(port + 1), *watcher,
+                           name="operator")  # fmt: skip
+    return plant, link, operator
+
+
+def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
+    port = 7870
+    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
+        watcher = Watcher(session)
+        start_trio(procs, port, 0.4, ["--delay", "0.4", "--initial-estimate", "0.4",
+                                      "--repeat", "3"])  # fmt: skip
+        wait_until(lambda: len(watcher.telemetry) > 300, 30, what="3 s of operator ticks")
+        link_set = [sys.executable, "-m", "teleop.cli", "link", "set", "ramp_to_s=0.7",
+                    "ramp_duration_s=3", "--connect", ep(port + 1)]  # fmt: skip
+        out = subprocess.run(link_set, capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0, out.stderr
+        ramp_end_wall = time.time() + 3.0
+        wait_until(lambda: time.time() > ramp_end_wall + 3.0, 10, what="ramp end + 3 s")
+        t_check = time.time()
+        time.sleep(1.0)  # D̂ must stay within 0.02 s of the new delay from then on
+        after = [m.delay_estimate_s for m in watcher.telemetry if m.wall_s >= t_check - 0.05]
+        assert after and max(abs(d - 0.7) for d in after) <= 0.02, (min(after), max(after))
+        during = [m.delay_estimate_s for m in watcher.telemetry
+                  if ramp_end_wall - 3.0 < m.wall_s < ramp_end_wall]  # fmt: skip
+        assert max(during) - min(during) > 0.15  # it really followed the ramp, not a jump
+
+        # A sudden step up of 0.5 s > max_gap = 0.2 s: no command arrives for 0.5 s -> HOLD.
+        step = [sys.executable, "-m", "teleop.cli", "link", "set", "delay_s=1.2",
+                "--connect", ep(port + 1)]  # fmt: skip
+        assert subprocess.run(step, capture_output=True, timeout=30).returncode == 0
+        status = wait_until(lambda: (st := watcher.plant("status")).mode == "HOLD" and st, 5,
+                            what="HOLD")  # fmt: skip
+        assert "watchdog" in status.hold_reason
+        time.sleep(1.5)  # the delayed commands arrive again: late packets never leave HOLD
+        held = watcher.plant("status")
+        assert held.mode == "HOLD" and held.held > 0
+        assert watcher.plant("rearm").mode in ("INIT", "ACTIVE")
+        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", 3, what="ACTIVE again")
+        st = watcher.plant("status")
+        assert st.received == st.applied + st.stale + st.out_of_order + st.invalid + st.held
+
+
+def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes():
+    port = 7880
+    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
+        watcher = Watcher(session)
+        _, _, operator = start_trio(
+            procs,
+            port,
+            0.3,
+            ["--delay", "0.3", "--initial-estimate", "0.3", "--repeat", "2"],
+            plant_args=["--rate", "500"],
+        )
+        # Kill when the commands in flight aim at t + D̂ = 2.1 s: mid-segment, the arm at speed.
+        wait_until(lambda: watcher.telemetry and watcher.telemetry[-1].t_s >= 1.8, 30,
+                   what="1.8 s of operator time")  # fmt: skip
+        procs.kill(operator)
+        hold = wait_until(
+            lambda: next((s for s in watcher.states if s.mode == "HOLD"), None), 5, what="HOLD"
+        )
+        before = [s for s in watcher.states if s.seq < hold.seq]
+        last_cmd = before[-1].last_cmd_seq
+        first_with_last = next(s for s in before if s.last_cmd_seq == last_cmd)
+        # HOLD latches within max_gap (+ one 2-ms state period) of the last command applied
+        assert hold.t_s - first_with_last.t_s <= 0.2 + 0.004 + 1e-9
+        assert np.max(np.abs(first_with_last.qd)) > 0.05  # it was moving when commands stopped
+        time.sleep(1.5)
+        after = [s for s in watcher.states if s.seq >= hold.seq]
+        deviation = max(np.max(np.abs(s.q - hold.q)) for s in after)
+        assert deviation <= 0.05 - 0.003, deviation  # 3 mrad: latch-to-first-HOLD-state slack
+        assert watcher.plant("status").mode == "HOLD"
+
+        n_tel = len(watcher.telemetry)
+        procs.start("operator", "--delay", "0.3", "--initial-estimate", "0.3", "--listen",
+                    ep(port + 3), "--connect", ep(port), "--connect", ep(port + 1),
+                    "--connect", ep(port + 9), name="operator2")  # fmt: skip
+        wait_until(lambda: len(watcher.telemetry) > n_tel + 50, 20, what="restarted operator")
+        assert watcher.plant("status").mode == "HOLD"  # its commands are held until re-arm
+        watcher.plant("rearm")
+        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", 3, what="ACTIVE")
+        applied = watcher.plant("status").applied
+        time.sleep(1.0)
+        st = watcher.plant("status")
+        assert st.mode == "ACTIVE" and st.applied >= applied + 80
