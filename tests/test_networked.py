@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from procs import Procs, wait_until
 
 from teleop.experiment.closed_loop import run
 from teleop.experiment.reference import reference_for
@@ -32,7 +33,6 @@ from teleop.messages import (
     encode,
 )
 from teleop.transport.zenoh_io import ZenohConfig, open_session
-from tests.procs import Procs, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 KEYS = Keys()
