@@ -82,12 +82,27 @@ class DemoSettings:
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """One process of the demo: its role, its ``teleop`` arguments, its endpoint."""
+    """One process of the demo.
+
+    Attributes:
+        role: plant, link, viewer or operator.
+        role_args: Its ``teleop`` arguments without the Zenoh endpoints.
+        listen: The endpoint it listens on.
+        connect: The endpoints it connects to (the processes started before it).
+        prefix: The key-expression prefix.
+    """
 
     role: str
-    args: tuple[str, ...]
+    role_args: tuple[str, ...]
     listen: str
     connect: tuple[str, ...] = field(default_factory=tuple)
+    prefix: str = "teleop/baxter"
+
+    @property
+    def args(self) -> tuple[str, ...]:
+        """The full ``teleop`` command line, endpoints included."""
+        zargs = ("--listen", self.listen, *(x for c in self.connect for x in ("--connect", c)))
+        return (*self.role_args, *zargs, "--prefix", self.prefix)
 
 
 def endpoints(settings: DemoSettings) -> dict[str, str]:
@@ -123,13 +138,60 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
             "--trace", str(run / "timeseries.csv"), "--stats", str(run / "operator_stats.json"),
         ),
     }  # fmt: skip
-    specs = []
-    for i, role in enumerate(ROLES):
-        connect = tuple(eps[r] for r in ROLES[:i])
-        zargs = ("--listen", eps[role], *(x for c in connect for x in ("--connect", c)))
-        zargs += ("--prefix", settings.prefix)
-        specs.append(ProcessSpec(role, role_args[role] + zargs, eps[role], connect))
-    return specs
+    return [
+        ProcessSpec(role, role_args[role], eps[role], tuple(eps[r] for r in ROLES[:i]),
+                    settings.prefix)
+        for i, role in enumerate(ROLES)
+    ]  # fmt: skip
+
+
+#: The demo as docker-compose runs it: realtime paper-under, outputs under /app/recordings.
+COMPOSE_PORT = 7447
+
+
+def compose_settings() -> DemoSettings:
+    """The settings docker-compose.yml is generated from (``teleop demo --print-compose``)."""
+    from teleop.experiment.reference import reference_for, run_duration_s
+    from teleop.experiment.scenario import preset
+
+    s = preset("paper-under")[0]
+    return DemoSettings(
+        name="paper-under-compose",
+        out_dir=Path("/app/recordings"),
+        clock="realtime",
+        scenario_args=("paper-under",),
+        delay_s=s.delay_s,
+        rate_hz=s.controller.rate_hz,
+        duration_s=run_duration_s(s, reference_for(s)),
+    )
+
+
+def compose_document(settings: DemoSettings | None = None) -> dict[str, object]:
+    """docker-compose.yml as a dict: one service per process, endpoints by environment.
+
+    Every container listens on ``tcp/0.0.0.0:7447`` and connects to the services started
+    before it by name (``tcp/plant:7447``, ...), through TELEOP_ZENOH_LISTEN and
+    TELEOP_ZENOH_CONNECT (read by :func:`teleop.transport.zenoh_io.zenoh_config_from_args`).
+    """
+    from teleop.transport.zenoh_io import ENV_CONNECT, ENV_LISTEN
+
+    settings = settings or compose_settings()
+    services: dict[str, object] = {}
+    for i, spec in enumerate(plan(settings)):
+        earlier = ROLES[:i]
+        services[spec.role] = {
+            "build": ".",
+            "image": "teleop:latest",
+            "command": ["teleop", *spec.role_args, "--prefix", settings.prefix],
+            "environment": {
+                ENV_LISTEN: f"tcp/0.0.0.0:{COMPOSE_PORT}",
+                ENV_CONNECT: ",".join(f"tcp/{r}:{COMPOSE_PORT}" for r in earlier),
+            },
+            "volumes": ["./recordings:/app/recordings"],
+            "depends_on": list(earlier),
+            "restart": "no",
+        }
+    return {"name": "teleop", "services": services}
 
 
 def _plant_pose_args(scenario_args: tuple[str, ...]) -> tuple[str, ...]:

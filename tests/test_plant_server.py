@@ -403,5 +403,8 @@ def test_initial_pose_from_a_waypoint_file_or_the_flag(arm, tmp_path):
     assert cfg.initial_pose_rad == (0.0, 0.3, 0.0, 1.1, 0.0, 0.5, 0.0)
     with pytest.raises(ConfigError, match="right_e1"):
         config_from_args(parse("--initial-pose", "0,0.3,0,-1,0,0.5,0"), arm)
+    config_from_args(parse("--report", str(tmp_path / "new" / "r.json")), arm)
+    assert (tmp_path / "new").is_dir()  # the report's folder is created at start
+    (tmp_path / "a_file").write_text("")
     with pytest.raises(ConfigError, match="--report"):
-        config_from_args(parse("--report", str(tmp_path / "missing" / "r.json")), arm)
+        config_from_args(parse("--report", str(tmp_path / "a_file" / "r.json")), arm)

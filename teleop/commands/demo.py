@@ -34,12 +34,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-age", type=float, default=2.0, help="plant stale age [s]")
     p.add_argument("--serve", action="store_true", help="also serve a web viewer (headless)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--print-compose", action="store_true",
+                   help="print docker-compose.yml (the same four processes in containers) "
+                   "and exit")  # fmt: skip
     p.set_defaults(func=main, preset="paper-under")
 
 
 def main(args: argparse.Namespace) -> int:
     """Plan, run, collect, summarize."""
     from teleop import orchestrate
+
+    if args.print_compose:
+        print(compose_text(), end="")
+        return 0
     from teleop.experiment.metrics import compute_metrics
     from teleop.experiment.reference import reference_for, run_duration_s
     from teleop.experiment.trace import RunTrace
@@ -114,6 +121,13 @@ def main(args: argparse.Namespace) -> int:
               f"deadline misses {op.get('deadline_misses')}")  # fmt: skip
     print(f"recording: {run_dir / 'recording.rrd'}  (open with: rerun {run_dir / 'recording.rrd'})")
     return 0
+
+
+def compose_text() -> str:
+    """docker-compose.yml's text: JSON, which is valid YAML, so the test needs no YAML parser."""
+    from teleop.orchestrate import compose_document
+
+    return json.dumps(compose_document(), indent=2) + "\n"
 
 
 def effective_delay_s(link_report: dict) -> float | None:

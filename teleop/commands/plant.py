@@ -144,8 +144,12 @@ def config_from_args(args: argparse.Namespace, arm: ArmModel) -> PlantServerConf
         rate = args.rate
         max_gap = MAX_GAP_PERIODS / rate if np.isfinite(rate) and rate > 0 else 0.2
     wait_for = tuple(x.strip() for x in args.wait_for.split(",") if x.strip())
-    if args.report is not None and not args.report.parent.is_dir():  # fail now, not at the end
-        raise ConfigError("--report", str(args.report), "its folder does not exist")
+    if args.report is not None:  # fail now, not at the end
+        try:
+            args.report.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            msg = f"cannot create its folder: {exc.strerror}"
+            raise ConfigError("--report", str(args.report), msg) from None
     try:
         return PlantServerConfig(
             clock=args.clock,

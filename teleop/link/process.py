@@ -259,4 +259,5 @@ def _finish(relay: LinkRelay, report_path: str | None) -> None:
         flush=True,
     )
     if report_path is not None:
+        Path(report_path).parent.mkdir(parents=True, exist_ok=True)
         Path(report_path).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
