@@ -1,7 +1,8 @@
 # teleop: two commands on a fresh machine.
-#   make demo   runs the main job (the multi-process demo once it lands; for now the paper's
-#               experiments with figures and recordings under recordings/)
+#   make demo   runs the main job: plant, link, operator and viewer as four processes over
+#               Zenoh (paper-under, realtime); recording, time series, metrics under recordings/
 #   make test   runs the whole test suite
+# Also: make experiments (the paper's three experiments in one process, with figures).
 # Both create .venv from the repo's own files (pyproject.toml + requirements.lock) first.
 
 PYTHON ?= python3
@@ -18,7 +19,8 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
 
-demo: experiments
+demo: $(STAMP)
+	$(BIN)/teleop demo --out $(OUT)
 
 experiments: $(STAMP)
 	$(BIN)/teleop experiment paper-under --out $(OUT)

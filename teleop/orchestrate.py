@@ -22,6 +22,7 @@ from pathlib import Path
 from teleop.errors import ConfigError, TeleopError
 
 ROLES = ("plant", "link", "viewer", "operator")  # start order
+VIEWER_NICENESS = 10
 
 
 @dataclass(frozen=True)
@@ -223,6 +224,8 @@ class Children:
             stdin=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
             start_new_session=True,  # Ctrl-C reaches the demo only; it stops them in order
+            # The viewer yields the CPU to the control loop: logging never slows control.
+            preexec_fn=(lambda: os.nice(VIEWER_NICENESS)) if spec.role == "viewer" else None,
         )
         self.procs[spec.role] = popen
         return popen
