@@ -127,6 +127,16 @@ def test_experiment_writes_outputs_and_is_deterministic(tmp_path):
     for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "delay_estimate_s"):
         np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
     assert ma["delay_true_s"] == 0.4 and abs(ma["delay_final_s"] - 0.4) < 0.005
+    from teleop.viz.readback import entity_paths, has_blueprint, scalar_series
+
+    rrd = a / "recording.rrd"
+    assert has_blueprint(rrd)
+    paths = set(entity_paths(rrd))
+    assert {"/joints/right_s0/q", "/joints/right_s0/q_ref", "/errors/right_e1",
+            "/torque/commanded/right_w2", "/torque/applied/right_s1", "/delay/estimate",
+            "/delay/true"} <= paths  # fmt: skip
+    t, d_hat = scalar_series(rrd, "/delay/estimate")
+    np.testing.assert_array_equal(np.ravel(d_hat), ta.delay_estimate_s)
 
 
 def test_progress_bar_is_quiet_off_terminal():

@@ -208,3 +208,24 @@ def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes()
         time.sleep(1.0)
         st = watcher.plant("status")
         assert st.mode == "ACTIVE" and st.applied >= applied + 80
+
+
+def test_f_reordering_link_never_makes_the_plant_apply_out_of_order():
+    """Jitter larger than the command period with reordering on: the plant drops the late ones."""
+    port = 7890
+    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
+        watcher = Watcher(session)
+        procs.start("plant", "--listen", ep(port), "--max-gap", "0.5", "--connect",
+                    ep(port + 9), name="plant")  # fmt: skip
+        procs.start("link", "--listen", ep(port + 1), "--connect", ep(port), "--set",
+                    "delay_s=0.2", "--set", "jitter=normal", "--set", "jitter_std_s=0.02",
+                    "--set", "reorder=true", "--seed", "7", name="link")  # fmt: skip
+        procs.start("operator", "--delay", "0.2", "--initial-estimate", "0.2", "--no-adapt",
+                    "--listen", ep(port + 2), "--connect", ep(port), "--connect", ep(port + 1),
+                    "--connect", ep(port + 9), name="operator")  # fmt: skip
+        wait_until(lambda: len(watcher.telemetry) > 300, 30, what="3 s of operator ticks")
+        st = watcher.plant("status")
+        assert st.out_of_order > 10  # reordering really happened, and was rejected
+        assert st.received == st.applied + st.stale + st.out_of_order + st.invalid + st.held
+        seqs = [s.last_cmd_seq for s in watcher.states if s.last_cmd_seq >= 0]
+        assert seqs and bool(np.all(np.diff(seqs) >= 0))  # never applied backwards

@@ -6,25 +6,13 @@ Each bound is the acceptance line of the reproduction issue; the runs are cached
 import numpy as np
 import pytest
 
-from teleop.experiment.metrics import compute_metrics
+from teleop.experiment.metrics import scenario_metrics
 
 pytestmark = pytest.mark.slow
 
 
 def metrics_of(arm, result):
-    s = result.scenario
-    c = s.controller
-    return compute_metrics(
-        result.trace,
-        delay_true_s=s.delay_s,
-        delay_initial_s=c.initial_estimate_s,
-        adaptive=c.adapt,
-        effort_limit_Nm=arm.effort_limit_Nm,
-        divergence_threshold_rad=s.divergence_threshold_rad,
-        wall_time_s=result.wall_time_s,
-        rate_hz=c.rate_hz,
-        gradient=c.estimator.gradient,
-    )
+    return scenario_metrics(result.trace, result.scenario, arm.effort_limit_Nm, result.wall_time_s)
 
 
 def test_paper_under(arm, paper_run):

@@ -47,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
     if args.print_compose:
         print(compose_text(), end="")
         return 0
-    from teleop.experiment.metrics import compute_metrics
+    from teleop.experiment.metrics import scenario_metrics
     from teleop.experiment.reference import reference_for, run_duration_s
     from teleop.experiment.trace import RunTrace
     from teleop.experiment.waypoints import check_feasible
@@ -84,18 +84,8 @@ def main(args: argparse.Namespace) -> int:
     d_eff = effective_delay_s(reports["link"])
     d_true = s.delay_s if args.clock == "lockstep" or d_eff is None else d_eff
     trace = replace(trace, delay_true_s=trace.delay_true_s * 0 + d_true)
-    c = s.controller
-    metrics = compute_metrics(
-        trace,
-        delay_true_s=d_true,
-        delay_initial_s=c.initial_estimate_s,
-        adaptive=c.adapt and c.use_predictor,
-        predictor=c.use_predictor,
-        effort_limit_Nm=arm.effort_limit_Nm,
-        divergence_threshold_rad=s.divergence_threshold_rad,
-        wall_time_s=float(reports["elapsed_s"]),
-        rate_hz=c.rate_hz,
-        gradient=c.estimator.gradient,
+    metrics = scenario_metrics(
+        trace, s, arm.effort_limit_Nm, float(reports["elapsed_s"]), delay_true_s=d_true
     )
     metrics.update(
         clock=args.clock,

@@ -152,7 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_command(args: argparse.Namespace) -> int:
     """Run the scenarios, write their outputs, print a summary."""
     from teleop.experiment.closed_loop import run
-    from teleop.experiment.metrics import compute_metrics
+    from teleop.experiment.metrics import scenario_metrics
     from teleop.experiment.outputs import write_run
     from teleop.experiment.progress import ProgressBar
     from teleop.experiment.reference import reference_for
@@ -166,19 +166,7 @@ def run_command(args: argparse.Namespace) -> int:
         traj = reference_for(s)
         check_feasible(arm, traj)
         result = run(arm, s, traj, progress=ProgressBar(f"{s.name:>18}"))
-        c = s.controller
-        metrics = compute_metrics(
-            result.trace,
-            delay_true_s=s.delay_s,
-            delay_initial_s=c.initial_estimate_s,
-            adaptive=c.adapt and c.use_predictor,
-            predictor=c.use_predictor,
-            effort_limit_Nm=arm.effort_limit_Nm,
-            divergence_threshold_rad=s.divergence_threshold_rad,
-            wall_time_s=result.wall_time_s,
-            rate_hz=c.rate_hz,
-            gradient=c.estimator.gradient,
-        )
+        metrics = scenario_metrics(result.trace, s, arm.effort_limit_Nm, result.wall_time_s)
         if args.out is not None:
             write_run(
                 args.out / s.name,

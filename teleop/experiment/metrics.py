@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from teleop.experiment.scenario import Scenario
 from teleop.experiment.trace import RunTrace
 
 SETTLE_TOLERANCE_S = 0.01
@@ -76,3 +77,31 @@ def compute_metrics(
         "rate_hz": float(rate_hz),
         "gradient": gradient,
     }
+
+
+def scenario_metrics(
+    trace: RunTrace,
+    scenario: Scenario,
+    effort_limit_Nm: np.ndarray,
+    wall_time_s: float,
+    delay_true_s: float | None = None,
+) -> dict[str, Any]:
+    """:func:`compute_metrics` with the settings taken from the scenario that produced ``trace``.
+
+    Args:
+        delay_true_s: The true delay to score against; default the scenario's ``delay_s``
+            (a realtime demo passes the link's measured mean delay).
+    """
+    c = scenario.controller
+    return compute_metrics(
+        trace,
+        delay_true_s=scenario.delay_s if delay_true_s is None else delay_true_s,
+        delay_initial_s=c.initial_estimate_s,
+        adaptive=c.adapt and c.use_predictor,
+        predictor=c.use_predictor,
+        effort_limit_Nm=effort_limit_Nm,
+        divergence_threshold_rad=scenario.divergence_threshold_rad,
+        wall_time_s=wall_time_s,
+        rate_hz=c.rate_hz,
+        gradient=c.estimator.gradient,
+    )
