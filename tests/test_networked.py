@@ -229,3 +229,35 @@ def test_f_reordering_link_never_makes_the_plant_apply_out_of_order():
         assert st.received == st.applied + st.stale + st.out_of_order + st.invalid + st.held
         seqs = [s.last_cmd_seq for s in watcher.states if s.last_cmd_seq >= 0]
         assert seqs and bool(np.all(np.diff(seqs) >= 0))  # never applied backwards
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    from pathlib import Path
+
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(
+                    errors="replace"
+                ):
+                    pids.append(int(d.name))
+            except OSError:
+                continue
+    return pids
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_demo_interrupted_stops_every_process(tmp_path, sig):
+    import signal
+
+    port = 7894 if sig == "SIGINT" else 7898
+    with Procs() as procs:
+        d = procs.start("demo", "--out", str(tmp_path), "--base-port", str(port), name="demo")
+        marker = f"127.0.0.1:{port + 3}"  # the operator's endpoint: every child mentions it...
+        wait_until(lambda: _processes_mentioning(f"--listen tcp/{marker}"), 60,
+                   what="the operator to start")  # fmt: skip
+        time.sleep(1.0)
+        assert procs.stop(d, timeout_s=30, sig=getattr(signal, sig)) == 130
+    # ... or its own: no child survives the demo
+    assert _processes_mentioning(f"tcp/127.0.0.1:{port}") == []

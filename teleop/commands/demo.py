@@ -47,6 +47,9 @@ def main(args: argparse.Namespace) -> int:
     if args.print_compose:
         print(compose_text(), end="")
         return 0
+    from teleop.transport.signals import install_termination_handlers
+
+    install_termination_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
     from teleop.experiment.metrics import scenario_metrics
     from teleop.experiment.reference import reference_for, run_duration_s
     from teleop.experiment.trace import RunTrace
