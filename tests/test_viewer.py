@@ -430,3 +430,23 @@ def test_frame_gate_keeps_what_decimate_keeps(seed):
     kept = [i for i, x in enumerate(t) if gate.due(float(x))]
     assert kept == list(decimate(t, 20.0))
     assert not math.isnan(gate.period_s)
+
+
+def test_sink_counts_messages_it_never_saw_from_seq_gaps():
+    """A slow viewer drops the oldest samples (ring channel); the gaps are counted, not hidden."""
+    import rerun as rr
+
+    from teleop.messages import Keys, PlantStatus, encode
+    from teleop.viewer.sink import ViewerSink
+    from teleop.viewer.timelines import TimeMapper
+
+    rec = rr.RecordingStream("teleop-test", recording_id="gaps")
+    rec.memory_recording()
+    keys = Keys()
+    sink = ViewerSink(rec, keys, TimeMapper("lockstep", 0.0), visual=None, arm_rate_hz=0.0)
+    counters = dict(received=0, applied=0, stale=0, out_of_order=0, invalid=0, held=0, clamped=0)
+    for seq in (0, 1, 5, 6, 9, 3):  # 2-4 and 7-8 are gaps; the late 3 opens no new one
+        status = PlantStatus(seq=seq, t_s=seq * 0.1, wall_s=1.0, mode="INIT", hold_reason="",
+                             last_applied_seq=-1, **counters)  # fmt: skip
+        sink.on_sample(keys.plant_status, encode(status))
+    assert sink.missed == {"status/plant": 5}

@@ -42,8 +42,10 @@ class LoopConfig:
         counters_interval_s: Log ``/viewer/received/*`` this often [s].
         poll_interval_s: Sleep when the channel is empty [s].
         max_drain: Samples handled before the loop checks its timers again.
-        queue_capacity: Samples the FIFO channel holds; when it is full Zenoh waits (the
-            viewer would then slow its publishers), so it is sized for seconds of backlog.
+        queue_capacity: Samples the ring channel holds. When the viewer falls that far behind
+            the oldest samples are dropped rather than making Zenoh wait, so a slow viewer never
+            slows the plant or the operator; the sink counts what it missed from ``seq`` gaps
+            (``/viewer/missed/<key>``).
     """
 
     duration_s: float | None = None
@@ -90,7 +92,7 @@ def run_loop(
         sleep: How to wait when idle.
         on_ready: Called once subscribed and announced (e.g. to print a line).
     """
-    sub = session.declare_subscriber(keys.all, zenoh.handlers.FifoChannel(config.queue_capacity))
+    sub = session.declare_subscriber(keys.all, zenoh.handlers.RingChannel(config.queue_capacity))
     token = session.liveliness().declare_token(keys.viewer_alive)
     delete = zenoh.SampleKind.DELETE
     try:

@@ -12,7 +12,9 @@ entities of :mod:`teleop.viz.paths`:
                                   /link/delivered, /link/dropped
     PlantStatus                   /plant/counters/<name>, /plant/mode
     LinkControl (link/changes)    /link/changes (TextLog)
-    every key                     /viewer/received/<key>, /viewer/undecodable/<key>
+    every key                     /viewer/received/<key>, /viewer/undecodable/<key>,
+                                  /viewer/missed/<key> (gaps in ``seq``: samples the viewer
+                                  never saw, lost upstream or dropped by its ring buffer)
 
 The state reaches the bus twice (``state/raw`` from the plant, ``state`` forwarded by the link):
 only ``state/raw``, the plant's truth, is logged, unless no ``state/raw`` has been seen.
@@ -55,6 +57,7 @@ LINK_CHANGES = "/link/changes"
 VIEWER = "/viewer"
 RECEIVED = "/viewer/received"
 UNDECODABLE = "/viewer/undecodable"
+MISSED = "/viewer/missed"
 
 STATE_RAW, STATE = "state/raw", "state"
 LINK_CHANGES_KEY = "link/changes"
@@ -98,6 +101,7 @@ class ViewerSink:
         visual: The 3D arm, or None for no 3D.
         received: Key suffix -> samples received.
         undecodable: Key suffix -> samples that failed to decode.
+        missed: Key suffix -> messages never seen, from gaps in the senders' ``seq``.
         duplicates: Samples counted but not logged again (``state`` once ``state/raw`` is seen,
             commands, lockstep batches, link duplicates).
     """
@@ -165,6 +169,9 @@ class ViewerSink:
         self._dropped = 0
         self.received: dict[str, int] = {}
         self.undecodable: dict[str, int] = {}
+        self.missed: dict[str, int] = {}
+        self._last_seq: dict[str, int] = {}
+        self._logged_missed: dict[str, int] = {}
         self.duplicates = 0
         self._logged_undecodable: dict[str, int] = {}
         self._logged_received: dict[str, int] = {}
@@ -194,6 +201,11 @@ class ViewerSink:
         except DecodeError:
             self.undecodable[suffix] = self.undecodable.get(suffix, 0) + 1
             return None
+        last = self._last_seq.get(suffix)
+        if last is not None and msg.seq > last + 1:
+            self.missed[suffix] = self.missed.get(suffix, 0) + msg.seq - last - 1
+        if last is None or msg.seq > last:
+            self._last_seq[suffix] = msg.seq
         self.on_message(suffix, msg)
         return msg
 
@@ -318,6 +330,7 @@ class ViewerSink:
         stamped = False
         for root, counts, logged, enabled in (
             (UNDECODABLE, self.undecodable, self._logged_undecodable, True),
+            (MISSED, self.missed, self._logged_missed, True),
             (RECEIVED, self.received, self._logged_received, counters),
         ):
             if not enabled:
