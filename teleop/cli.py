@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from teleop.errors import TeleopError
 
@@ -40,21 +40,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``teleop`` command line; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def run_reporting_errors(prog: str, func: Callable[[argparse.Namespace], object],
+                         args: argparse.Namespace) -> int:  # fmt: skip
+    """Run a command; expected failures become one line on stderr and an exit status.
+
+    Returns:
+        The command's status (0 if it returned None); 2 for a TeleopError (bad input or a
+        failed run), 1 for an OSError, 130 for an interrupt.
+    """
     try:
-        return int(args.func(args) or 0)
+        return int(func(args) or 0)
     except TeleopError as exc:
-        print(f"teleop {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"teleop {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"teleop {args.command}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``teleop`` command line; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors(f"teleop {args.command}", args.func, args)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from teleop.errors import ConfigError, TeleopError
+from teleop.errors import ConfigError
 
 if TYPE_CHECKING:
     from plant_server.config import PlantServerConfig
@@ -234,21 +234,11 @@ def run_command(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m plant_server``: the same flags and behaviour as ``teleop plant``."""
-    from teleop.cli import OneLineParser
+    from teleop.cli import OneLineParser, run_reporting_errors
     from teleop.transport.zenoh_io import add_zenoh_flags
 
     parser = OneLineParser(prog="python -m plant_server", description=DESCRIPTION)
     add_plant_flags(parser)
     add_zenoh_flags(parser)
     args = parser.parse_args(argv)
-    try:
-        return run_command(args)
-    except TeleopError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return 130
+    return run_reporting_errors(parser.prog, run_command, args)
