@@ -47,9 +47,17 @@ def dashboard(
     if with_link:
         signals.append(
             rrb.Tabs(
-                rrb.TimeSeriesView(name="Link", origin=paths.LINK),
+                # Seconds and counts on separate axes: one axis would flatten the delay.
+                rrb.TimeSeriesView(
+                    name="Link delay [s]",
+                    contents=[paths.LINK_REALIZED_DELAY_S, paths.DELAY_TRUE],
+                ),
+                rrb.TimeSeriesView(
+                    name="Link counts", contents=[paths.LINK_DELIVERED, paths.LINK_DROPPED]
+                ),
                 rrb.TimeSeriesView(name="Plant counters", origin=paths.PLANT_COUNTERS),
                 rrb.TextLogView(name="Plant mode", origin=paths.PLANT_MODE),
+                rrb.TextLogView(name="Link changes", origin=paths.LINK + "/changes"),
                 name="Link / plant",
             )
         )
