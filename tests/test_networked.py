@@ -64,6 +64,24 @@ def test_a_lockstep_demo_reproduces_the_in_process_run_exactly(tmp_path, arm, na
     assert metrics["link"]["channels"]["command"]["dropped"] == 0
 
 
+def test_a_lockstep_reproduces_in_process_runs_with_jitter_and_loss(tmp_path, arm):
+    """The same impairment model, seeded alike, in the link process and in process."""
+    from dataclasses import replace
+
+    impair = ("jitter=uniform", "jitter_half_width_s=0.02", "loss=bernoulli", "loss_p=0.05")
+    flags = [x for item in impair for x in ("--link-set", item)]
+    out = demo(tmp_path, "paper-under", "--clock", "lockstep", "--no-figures", *flags,
+               port=7864)  # fmt: skip
+    assert out.returncode == 0, out.stderr + out.stdout
+    got = RunTrace.read_csv(tmp_path / "paper-under-lockstep" / "timeseries.csv")
+    scenario = replace(preset("paper-under")[0], link_settings=impair)
+    ref = run(arm, scenario, reference_for(scenario)).trace
+    for field in ("t_s", "q", "qd", "tau_cmd", "tau_applied", "delay_estimate_s"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(ref, field), err_msg=field)
+    link = json.loads((tmp_path / "paper-under-lockstep" / "metrics.json").read_text())["link"]
+    assert link["channels"]["command"]["dropped"] > 10  # the loss really happened
+
+
 def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     from teleop.viz.readback import entity_paths, has_blueprint, scalar_series
 

@@ -26,8 +26,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     p.add_argument("--out", type=Path, default=Path("recordings"), help="output folder")
     p.add_argument("--name", help="run folder name (default: <preset>-<clock>)")
-    p.add_argument("--link-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="extra link impairment at start, e.g. jitter=normal")  # fmt: skip
     p.add_argument("--base-port", type=int, default=7447, help="first of 4 TCP ports")
     p.add_argument("--prefix", default="teleop/baxter", help="key-expression prefix")
     p.add_argument("--max-gap", type=float, default=0.2, help="plant watchdog gap [s]")
@@ -72,7 +70,7 @@ def main(args: argparse.Namespace) -> int:
         delay_s=s.delay_s,
         rate_hz=s.controller.rate_hz,
         duration_s=duration,
-        link_settings=tuple(args.link_set),
+        link_settings=s.link_settings,
         base_port=args.base_port,
         prefix=args.prefix,
         viewer_args=("--serve",) if args.serve else (),

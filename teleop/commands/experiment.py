@@ -38,6 +38,9 @@ def add_scenario_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, help="simulated length [s] (default: lead-in + 6)")
     p.add_argument("--waypoints", type=Path, help="TOML/JSON waypoint file (see README)")
     p.add_argument("--repeat", type=int, help="do the motion N times back to back (default 1)")
+    p.add_argument("--link-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="command-path impairment beyond --delay, as `teleop link --set` "
+                   "takes it, e.g. jitter=normal jitter_std_s=0.005 (repeatable)")  # fmt: skip
 
 
 #: Dataclass field -> the flag that sets it, so that errors name what the user typed.
@@ -77,6 +80,8 @@ def scenario_argv(args: argparse.Namespace) -> tuple[str, ...]:
         out.append("--no-adapt")
     if args.no_predictor:
         out.append("--no-predictor")
+    for item in args.link_set:
+        out += ["--link-set", item]
     return tuple(out)
 
 
@@ -128,6 +133,8 @@ def _scenarios(args: argparse.Namespace) -> list[Scenario]:
             changes["waypoints_file"] = str(args.waypoints)
         if args.repeat is not None:
             changes["repeat"] = args.repeat
+        if args.link_set:
+            changes["link_settings"] = tuple(args.link_set)
         out.append(replace(s, **changes))
     return out
 

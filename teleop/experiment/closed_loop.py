@@ -17,9 +17,7 @@ from teleop.control.controller import DelayAdaptiveController
 from teleop.experiment.reference import run_duration_s, tick_count
 from teleop.experiment.scenario import Scenario
 from teleop.experiment.trace import RunTrace
-from teleop.link.config import LinkConfig
 from teleop.link.model import LinkModel
-from teleop.link.profiles import ConstantDelay
 from teleop.link.ticks import release_for_tick
 from teleop.messages import TorqueCommand, encode
 from teleop.robot.arm import NQ, ArmModel
@@ -71,7 +69,7 @@ def run(
     q0 = traj.derivative(0.0, 0)
     plant = PlantCore(arm, q0, scenario.plant, scenario.gate)
     controller = DelayAdaptiveController(arm, traj, ctrl_cfg, plant.hold_torque())
-    link = LinkModel(LinkConfig(profile=ConstantDelay(scenario.delay_s)), seed=0)
+    link = LinkModel(scenario.link_config(), seed=0)
 
     rows = {k: np.full((n_ticks, NQ), np.nan) for k in ("q", "qd", "q_ref", "cmd", "app")}
     d_hat = np.full(n_ticks, np.nan)
