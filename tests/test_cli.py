@@ -159,3 +159,33 @@ def test_cli_does_not_need_the_repo_on_sys_path(tmp_path):
         text=True, env=env,
     )  # fmt: skip
     assert out.returncode == 0
+
+
+def test_progress_bar_draws_on_a_terminal():
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "teleop.cli", "experiment", "--duration", "1.0",
+             "--no-recording", "--no-figures"],
+            stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL, timeout=120,
+        )  # fmt: skip
+        os.close(slave)
+        slave = -1
+        chunks = []
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:  # the terminal's other end is closed: all read
+                break
+            if not data:
+                break
+            chunks.append(data)
+    finally:
+        if slave >= 0:
+            os.close(slave)
+        os.close(master)
+    drawn = b"".join(chunks).decode(errors="replace")
+    assert proc.returncode == 0
+    assert "100%" in drawn and "[" in drawn and "#" in drawn
