@@ -124,16 +124,19 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
             encode(CommandBatch(**stamp, up_to_s=t + 0.01, release_s=[t], commands=[cmd])),
         )
         dropped = bool(run["dropped"][k])
+        # As the link does: a dropped record at the send, a delivered one at its release.
+        realized = None if dropped else run["d_true"][k] + 1e-4
+        link_stamp = stamp if dropped else {**stamp, "t_s": t + realized, "wall_s": wall + realized}
         put(
             "telemetry/link",
             encode(
                 LinkTelemetry(
-                    **stamp,
+                    **link_stamp,
                     channel="command",
                     msg_seq=k,
                     fate="dropped" if dropped else "delivered",
                     configured_delay_s=run["d_true"][k],
-                    realized_delay_s=None if dropped else run["d_true"][k] + 1e-4,
+                    realized_delay_s=realized,
                 )
             ),
         )
@@ -288,7 +291,7 @@ def test_values_read_back_exactly(recorded):
     np.testing.assert_array_equal(t, t_want)
     np.testing.assert_array_equal(d_hat, run["d_hat"])
     t, d_true = scalar_series(path, paths.DELAY_TRUE)  # duplicates' 9.0 s are not there
-    np.testing.assert_array_equal(t, t_want)
+    np.testing.assert_array_equal(t, t_want)  # at each command's send time, as D̂
     np.testing.assert_array_equal(d_true, run["d_true"])
     _, realized = scalar_series(path, paths.LINK_REALIZED_DELAY_S)
     np.testing.assert_array_equal(realized, run["d_true"][~run["dropped"]] + 1e-4)

@@ -8,7 +8,8 @@ entities of :mod:`teleop.viz.paths`:
     ControllerTelemetry           /joints/<j>/q_ref, /torque/commanded/<j>, /errors/<j>,
                                   /delay/estimate, /controller/{compute_time_ms,
                                   prediction_error, deadline_misses}
-    LinkTelemetry (command)       /delay/true (configured delay), /link/realized_delay_s,
+    LinkTelemetry (command)       /delay/true (configured delay), /link/realized_delay_s (both
+                                  at the command's send time, as D̂ is plotted),
                                   /link/delivered, /link/dropped
     PlantStatus                   /plant/counters/<name>, /plant/mode
     LinkControl (link/changes)    /link/changes (TextLog)
@@ -287,6 +288,11 @@ class ViewerSink:
         else:
             self._dropped += 1
         sim_s, wall_s = self.times.stamp(msg)
+        if msg.realized_delay_s is not None:
+            # Plot each command's delay at the instant it was sent, as D̂(t) is: a delivered
+            # record is published at release, realized_delay_s after the send (a dropped
+            # record is published at the send already).
+            sim_s, wall_s = sim_s - msg.realized_delay_s, wall_s - msg.realized_delay_s
         if self._link.full:
             self._link.flush(self.rec)
         row = self._link.row(sim_s, wall_s)
