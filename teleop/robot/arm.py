@@ -110,12 +110,6 @@ class ArmModel:
         qf[self.arm_index_in_full] = q
         return qf
 
-    def within_position_limits(self, q: np.ndarray, margin_rad: float = 0.0) -> bool:
-        """Whether q lies inside the URDF position limits shrunk by ``margin_rad``."""
-        q = np.asarray(q, dtype=float)
-        lo, hi = self.lower_limit_rad + margin_rad, self.upper_limit_rad - margin_rad
-        return bool(np.all(np.isfinite(q)) and np.all(lo <= q) and np.all(q <= hi))
-
 
 def load_arm(urdf: Path | None = None) -> ArmModel:
     """Build the right-arm model from the Baxter URDF.
