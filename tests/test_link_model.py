@@ -1,4 +1,7 @@
-"""Tests of the link impairment model (teleop.link): profiles, jitter, loss, queue, settings.
+"""Tests of the link impairment model (teleop.link): profiles, jitter, loss, queue, changes.
+
+The model takes typed configurations only; the KEY=VALUE text form is tested in
+test_link_settings.py.
 
 Distribution checks use a two-sided Kolmogorov–Smirnov statistic against analytic CDFs written
 here from the textbook definitions, with the asymptotic 1 % critical value 1.63 / sqrt(n).
@@ -6,6 +9,7 @@ here from the textbook definitions, with the asymptotic 1 % critical value 1.63 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,6 +18,7 @@ import pytest
 from teleop.errors import ConfigError
 from teleop.link import (
     BernoulliLoss,
+    ChangeRecord,
     ConstantDelay,
     Delivery,
     Drop,
@@ -21,6 +26,8 @@ from teleop.link import (
     LinkConfig,
     LinkModel,
     LognormalJitter,
+    NoJitter,
+    NoLoss,
     NormalJitter,
     ParetoJitter,
     RampDelay,
@@ -28,12 +35,6 @@ from teleop.link import (
     StepsDelay,
     TraceDelay,
     UniformJitter,
-    apply_settings,
-    config_from_settings,
-    load_trace_csv,
-    parse_assignments,
-    resolve_trace_file,
-    settings_of,
 )
 
 KS_CRITICAL_1PCT = 1.63
@@ -116,22 +117,6 @@ def test_trace_profile_interpolates_and_holds_ends():
     assert TraceDelay([0.0], [0.3]).delay_at(-1.0) == 0.3
 
 
-def test_trace_csv_loader(tmp_path):
-    path = tmp_path / "trace.csv"
-    path.write_text("# recorded\nt_s,delay_s,note\n0,0.1,a\n2,0.5,b\n\n4,0.3,c\n")
-    p = load_trace_csv(path)
-    assert p.delay_at(1.0) == pytest.approx(0.3)
-    assert p.delay_at(9.0) == pytest.approx(0.3)
-    changes = resolve_trace_file({"trace_file": str(path), "dup_p": "0.1"})
-    assert changes == {
-        "dup_p": "0.1",
-        "trace_t_s": [0.0, 2.0, 4.0],
-        "trace_delay_s": [0.1, 0.5, 0.3],
-    }
-    cfg = config_from_settings(changes, at_s=5.0)
-    assert cfg.profile.delay_at(6.0) == pytest.approx(0.3)  # new trace starts at the change
-
-
 # -- FIFO and reorder --------------------------------------------------------------------------
 
 
@@ -149,7 +134,7 @@ def test_fifo_never_reorders_under_large_jitter():
     # release_i = max(t_i + delay_i, release_{i-1}), exactly, in submission order.
     prev = -math.inf
     for d in recs:
-        assert d.release_s == max(d.t_send_s + d.realized_delay_s, prev)
+        assert d.release_s == max(d.t_send_s + d.chosen_delay_s, prev)
         prev = d.release_s
     assert any(d.hold_s > 0 for d in recs)  # jitter really did try to reorder
     assert [d.release_s for d in released] == sorted(d.release_s for d in released)
@@ -160,7 +145,7 @@ def test_reorder_true_overtakes_and_releases_at_send_plus_delay():
     m = LinkModel(cfg, seed=3)
     recs = run(m, 2000)
     for d in recs:
-        assert d.release_s == d.t_send_s + d.realized_delay_s
+        assert d.release_s == d.t_send_s + d.chosen_delay_s
         assert d.hold_s == 0.0
     released = m.pop_due(math.inf)
     seqs = [d.seq for d in released]
@@ -225,23 +210,23 @@ def _lomax_cdf(x: float, scale: float, shape: float) -> float:
     ],
     ids=["uniform", "normal", "lognormal", "pareto"],
 )
-def test_realized_delay_distribution(jitter, cdf, mean, mean_sd):
+def test_chosen_delay_distribution(jitter, cdf, mean, mean_sd):
     m = LinkModel(LinkConfig(profile=ConstantDelay(BASE_S), jitter=jitter), seed=11)
-    delays = np.array([d.realized_delay_s for d in run(m, N_DIST)])
+    delays = np.array([d.chosen_delay_s for d in run(m, N_DIST)])
     assert ks_statistic(delays, cdf) < KS_CRITICAL_1PCT / math.sqrt(N_DIST)
     assert abs(delays.mean() - mean) < 5.0 * mean_sd / math.sqrt(N_DIST)
 
 
 def test_no_jitter_is_exact():
     m = LinkModel(LinkConfig(profile=ConstantDelay(0.3)), seed=1)
-    assert {d.realized_delay_s for d in run(m, 100)} == {0.3}
+    assert {d.chosen_delay_s for d in run(m, 100)} == {0.3}
 
 
 def test_normal_jitter_larger_than_mean_clamps_at_zero():
     base, std, n = 0.01, 0.05, 20000
     m = LinkModel(LinkConfig(profile=ConstantDelay(base), jitter=NormalJitter(std)), seed=5)
     recs = run(m, n)
-    delays = np.array([d.realized_delay_s for d in recs])
+    delays = np.array([d.chosen_delay_s for d in recs])
     assert delays.min() == 0.0
     assert all(d.release_s >= d.t_send_s for d in recs)  # never released before it was sent
     p0 = phi(-base / std)  # P(base + J <= 0)
@@ -318,9 +303,12 @@ def test_dropped_messages_are_not_duplicated():
 def test_delay_decrease_with_messages_queued_bunches_under_fifo():
     m = LinkModel(LinkConfig(profile=ConstantDelay(1.0)), seed=0)
     before = run(m, 51, dt_s=0.01)  # t = 0 .. 0.5, released at t + 1
-    rec = m.apply({"delay_s": "0.1"}, at_s=0.5)
-    assert rec.effective_s == 0.5
-    assert rec.changed()["delay_s"] == (1.0, 0.1)
+    rec = m.change(LinkConfig(profile=ConstantDelay(0.1)), at_s=0.5)
+    assert rec == ChangeRecord(
+        effective_s=0.5,
+        old=LinkConfig(profile=ConstantDelay(1.0)),
+        new=LinkConfig(profile=ConstantDelay(0.1)),
+    )
     after = [m.submit(i, 0.51 + 0.01 * i, 100 + i)[0] for i in range(150)]
     assert [d.release_s for d in before] == [d.t_send_s + 1.0 for d in before]  # kept
     last_queued = before[-1].release_s
@@ -335,7 +323,7 @@ def test_delay_decrease_with_messages_queued_bunches_under_fifo():
 def test_delay_decrease_with_reorder_lets_new_messages_overtake():
     m = LinkModel(LinkConfig(profile=ConstantDelay(1.0), reorder=True), seed=0)
     m.submit("old", 0.0, 0)
-    m.apply({"delay_s": 0.1}, at_s=0.2)
+    m.change(LinkConfig(profile=ConstantDelay(0.1), reorder=True), at_s=0.2)
     m.submit("new", 0.2, 1)
     assert [d.payload for d in m.pop_due(math.inf)] == ["new", "old"]
 
@@ -343,7 +331,7 @@ def test_delay_decrease_with_reorder_lets_new_messages_overtake():
 def test_delay_increase_keeps_queued_and_delays_later():
     m = LinkModel(LinkConfig(profile=ConstantDelay(0.1)), seed=0)
     before = run(m, 10, dt_s=0.01)
-    m.apply({"delay_s": 1.0}, at_s=0.1)
+    m.change(LinkConfig(profile=ConstantDelay(1.0)), at_s=0.1)
     after = [m.submit(i, 0.1 + 0.01 * i, 10 + i)[0] for i in range(10)]
     assert [d.release_s for d in before] == [d.t_send_s + 0.1 for d in before]
     assert [d.release_s for d in after] == [d.t_send_s + 1.0 for d in after]
@@ -353,85 +341,38 @@ def test_delay_increase_keeps_queued_and_delays_later():
 
 
 def test_change_takes_effect_at_its_instant():
-    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
+    before, after = LinkConfig(profile=ConstantDelay(0.2)), LinkConfig(profile=ConstantDelay(0.5))
+    m = LinkModel(before, seed=0)
     m.submit(None, 1.0, 0)
     with pytest.raises(ValueError):
-        m.apply({"delay_s": 0.5}, at_s=0.9)  # before a submitted send time: would rewrite history
-    rec = m.apply({"delay_s": 0.5}, at_s=2.0)  # in the future: scheduled
-    assert m.settings()["delay_s"] == 0.5
-    assert m.describe()["pending_changes"][0]["effective_s"] == 2.0
+        m.change(after, at_s=0.9)  # before a submitted send time: would rewrite history
+    rec = m.change(after, at_s=2.0)  # in the future: scheduled
+    assert m.config == after  # the latest configuration
+    assert m.pending_changes == ((2.0, after),)
     assert m.submit(None, 1.999, 1)[0].base_delay_s == 0.2
-    assert m.submit(None, 2.0, 2)[0].base_delay_s == 0.5  # at the instant: new settings
-    assert rec.old["delay_s"] == 0.2 and rec.new["delay_s"] == 0.5
-    assert rec.as_dict()["changed"] == {"delay_s": [0.2, 0.5]}
+    assert m.pending_changes == ((2.0, after),)  # not reached yet
+    assert m.submit(None, 2.0, 2)[0].base_delay_s == 0.5  # at the instant: new configuration
+    assert m.pending_changes == ()
+    assert (rec.old, rec.new) == (before, after)
     with pytest.raises(ValueError):
-        m.apply({"delay_s": 0.1}, at_s=1.5)  # before the previous change
+        m.change(LinkConfig(profile=ConstantDelay(0.1)), at_s=1.5)  # before the previous change
 
 
-def test_apply_at_last_send_time_affects_only_later_submissions():
+def test_change_at_last_send_time_affects_only_later_submissions():
     m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
     first = m.submit(None, 1.0, 0)[0]
-    m.apply({"delay_s": 0.5}, at_s=1.0)
+    m.change(LinkConfig(profile=ConstantDelay(0.5)), at_s=1.0)
     second = m.submit(None, 1.0, 1)[0]
     assert (first.base_delay_s, second.base_delay_s) == (0.2, 0.5)
 
 
-def test_runtime_ramp_starts_at_change_from_delay_in_force():
+def test_runtime_ramp_applies_from_its_start():
     m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
     m.submit(None, 9.0, 0)
-    rec = m.apply(parse_assignments("ramp_to_s=0.7 ramp_duration_s=3"), at_s=10.0)
-    assert rec.new["profile"] == "ramp"
-    assert (rec.new["ramp_start_s"], rec.new["ramp_end_s"]) == (10.0, 13.0)
-    assert rec.new["ramp_from_s"] == 0.2
+    ramp = RampDelay(start_s=10.0, end_s=13.0, from_s=0.2, to_s=0.7)
+    m.change(LinkConfig(profile=ramp), at_s=10.0)
     got = {t: m.submit(None, t, 1)[0].base_delay_s for t in (10.0, 11.5, 13.0, 20.0)}
     assert got == pytest.approx({10.0: 0.2, 11.5: 0.45, 13.0: 0.7, 20.0: 0.7})
-
-
-def test_runtime_ramp_from_a_time_varying_delay_is_continuous():
-    sin = SinusoidDelay(0.5, 0.2, 4.0)
-    base = LinkConfig(profile=sin)
-    cfg = apply_settings(base, {"ramp_to_s": 0.1, "ramp_duration_s": 2}, at_s=1.0)
-    assert cfg.profile.delay_at(1.0) == pytest.approx(sin.delay_at(1.0))
-    assert cfg.profile.delay_at(3.0) == pytest.approx(0.1)
-
-
-def test_settings_merge_partial_changes():
-    cfg = config_from_settings(parse_assignments("delay_s=0.7 jitter=normal jitter_std_s=0.01"))
-    assert cfg.profile == ConstantDelay(0.7) and cfg.jitter == NormalJitter(0.01)
-    cfg2 = apply_settings(cfg, {"jitter_std_s": 0.03, "loss_p": "0.1"})
-    assert cfg2.jitter == NormalJitter(0.03) and cfg2.loss == BernoulliLoss(0.1)
-    assert cfg2.profile == cfg.profile
-    cfg3 = apply_settings(cfg2, {"loss": "ge", "ge_p_good_to_bad": 0.1, "ge_p_bad_to_good": 0.5})
-    assert cfg3.loss == GilbertElliottLoss(0.1, 0.5, 0.0, 1.0)
-    cfg4 = apply_settings(
-        cfg3, {"profile": "sinusoid", "sin_mean_s": 1, "sin_amplitude_s": 0.5, "sin_period_s": 10}
-    )
-    cfg5 = apply_settings(cfg4, {"sin_amplitude_s": 0.2})
-    assert cfg5.profile == SinusoidDelay(1.0, 0.2, 10.0, 0.0)
-    frozen = apply_settings(cfg5, {"profile": "constant"}, at_s=2.5)
-    assert frozen.profile == ConstantDelay(cfg5.profile.delay_at(2.5))
-    steps = apply_settings(cfg, {"steps": "0:0.1,5:0.5", "reorder": "yes"})
-    assert steps.profile == StepsDelay(((0.0, 0.1), (5.0, 0.5))) and steps.reorder
-
-
-@pytest.mark.parametrize(
-    "settings",
-    [
-        "delay_s=0.3 jitter=uniform jitter_half_width_s=0.1 dup_p=0.05",
-        "steps=0:0.1,2:0.4 jitter=lognormal jitter_median_s=0.01 jitter_sigma=0.3",
-        "ramp_start_s=1 ramp_end_s=4 ramp_from_s=0.1 ramp_to_s=0.6 jitter=pareto "
-        "jitter_scale_s=0.01 jitter_shape=2.5 reorder=true",
-        "sin_mean_s=0.4 sin_amplitude_s=0.1 sin_period_s=8 sin_phase_rad=1 loss_p=0.2",
-        "trace_t_s=0,1,2 trace_delay_s=0.1,0.3,0.2 trace_start_s=5 loss=ge "
-        "ge_p_good_to_bad=0.01 ge_p_bad_to_good=0.2 ge_loss_in_bad=0.8",
-    ],
-)
-def test_settings_round_trip(settings):
-    cfg = config_from_settings(parse_assignments(settings))
-    assert config_from_settings(settings_of(cfg)) == cfg
-    m = LinkModel(cfg, seed=0)
-    assert m.settings() == settings_of(cfg)
-    assert set(m.describe()) == {"settings", "seed", "pending_changes", "counters"}
 
 
 # -- accounting and determinism ----------------------------------------------------------------
@@ -444,18 +385,17 @@ def _random_session(seed: int, ops: int = 1500) -> tuple[LinkModel, list]:
         profile=ConstantDelay(0.05), jitter=NormalJitter(0.03), dup_p=0.1, loss=BernoulliLoss(0.1)
     )
     m = LinkModel(cfg, seed=seed)
+    replace = dataclasses.replace
     changes = [
-        {"delay_s": 0.2},
-        {"delay_s": 0.01, "reorder": True},
-        {"reorder": False, "loss": "ge", "ge_p_good_to_bad": 0.1, "ge_p_bad_to_good": 0.3},
-        {
-            "ramp_to_s": 0.3,
-            "ramp_duration_s": 0.5,
-            "jitter": "pareto",
-            "jitter_scale_s": 0.01,
-            "jitter_shape": 2,
-        },
-        {"dup_p": 0.5, "jitter": "none", "loss": "none"},
+        lambda c, t: replace(c, profile=ConstantDelay(0.2)),
+        lambda c, t: replace(c, profile=ConstantDelay(0.01), reorder=True),
+        lambda c, t: replace(c, reorder=False, loss=GilbertElliottLoss(0.1, 0.3)),
+        lambda c, t: replace(
+            c,
+            profile=RampDelay(t, t + 0.5, c.profile.delay_at(t), 0.3),
+            jitter=ParetoJitter(0.01, 2.0),
+        ),
+        lambda c, t: replace(c, dup_p=0.5, jitter=NoJitter(), loss=NoLoss()),
     ]
     t, seq, log = 0.0, 0, []
     for _ in range(ops):
@@ -466,7 +406,8 @@ def _random_session(seed: int, ops: int = 1500) -> tuple[LinkModel, list]:
         elif r < 0.95:
             log.extend(m.pop_due(t))
         else:
-            log.append(m.apply(changes[driver.integers(len(changes))], at_s=t).new)
+            new = changes[driver.integers(len(changes))](m.config, t)
+            log.append(m.change(new, at_s=t))
         t += float(driver.exponential(0.01))
         c = m.counters()
         assert c.submitted == c.delivered + c.dropped + c.queued
@@ -483,17 +424,17 @@ def test_accounting_invariant_under_random_operations():
     assert c.submitted == c.delivered + c.dropped
     assert c.duplicated == c.duplicates_delivered
     assert c.dropped > 0 and c.duplicated > 0
-    assert c.mean_latency_s >= c.mean_realized_delay_s >= 0.0
+    assert c.mean_latency_s >= c.mean_chosen_delay_s >= 0.0
 
 
 def test_delay_statistics_of_delivered():
     m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
-    assert m.counters().mean_realized_delay_s is None
+    assert m.counters().mean_chosen_delay_s is None
     run(m, 10)
     m.pop_due(math.inf)
     c = m.counters()
     assert c.delivered == 10
-    assert c.mean_realized_delay_s == pytest.approx(0.2)
+    assert c.mean_chosen_delay_s == pytest.approx(0.2)
     assert c.max_latency_s == pytest.approx(0.2)
 
 
@@ -509,9 +450,9 @@ def test_reset_and_reseed_reproduce():
     cfg = LinkConfig(profile=ConstantDelay(0.1), jitter=NormalJitter(0.02), dup_p=0.3)
     m = LinkModel(cfg, seed=9)
     first = run(m, 200)
-    m.apply({"delay_s": 5.0}, at_s=1.0)
+    m.change(LinkConfig(profile=ConstantDelay(5.0)), at_s=1.0)
     m.reset()
-    assert m.settings() == settings_of(cfg) and len(m) == 0
+    assert m.config == cfg and m.pending_changes == () and len(m) == 0
     assert run(m, 200) == first
     m.reseed(9)
     again = run(m, 200, t0_s=1.0)
@@ -561,6 +502,8 @@ def test_common_random_numbers_across_jitter_settings():
         (lambda: LinkConfig(dup_p=-0.1), "dup_p"),
         (lambda: LinkConfig(reorder=1), "reorder"),
         (lambda: LinkConfig(profile=0.5), "profile"),
+        (lambda: LinkConfig(jitter=BernoulliLoss(0.1)), "jitter"),  # a kind of another family
+        (lambda: LinkConfig(loss=NoJitter()), "loss"),
     ],
 )
 def test_value_type_errors_name_the_field(build, field):
@@ -569,80 +512,23 @@ def test_value_type_errors_name_the_field(build, field):
     assert e.value.field == field
 
 
-@pytest.mark.parametrize(
-    ("settings", "key"),
-    [
-        ({"delay_s": "-0.5"}, "delay_s"),
-        ({"delay_s": "nan"}, "delay_s"),
-        ({"delay_s": "fast"}, "delay_s"),
-        ({"delay_s": None}, "delay_s"),
-        ({"delay": "0.5"}, "delay"),  # unknown key
-        ({"trace_file": "x.csv"}, "trace_file"),
-        ({"jitter": "gamma"}, "jitter"),
-        ({"jitter": ["normal"]}, "jitter"),
-        ({"jitter": "normal"}, "jitter_std_s"),  # required parameter missing
-        ({"jitter": "normal", "jitter_half_width_s": 0.1}, "jitter_half_width_s"),
-        ({"jitter_std_s": 0.1, "jitter_half_width_s": 0.1}, "jitter_half_width_s"),
-        ({"jitter_std_s": -0.1}, "jitter_std_s"),
-        ({"loss": "burst"}, "loss"),
-        ({"loss_p": "1.01"}, "loss_p"),
-        ({"loss_p": "-0.1"}, "loss_p"),
-        ({"loss": "ge", "ge_p_bad_to_good": 0.5}, "ge_p_good_to_bad"),
-        ({"ge_p_good_to_bad": 0.1, "ge_p_bad_to_good": 1.2}, "ge_p_bad_to_good"),
-        ({"dup_p": "2"}, "dup_p"),
-        ({"reorder": "maybe"}, "reorder"),
-        ({"profile": "square"}, "profile"),
-        ({"profile": "constant", "sin_mean_s": 0.5}, "sin_mean_s"),
-        ({"delay_s": 0.5, "ramp_to_s": 0.7}, "ramp_to_s"),  # two profiles at once
-        ({"ramp_duration_s": 3}, "ramp_to_s"),
-        ({"ramp_to_s": 0.7}, "ramp_duration_s"),
-        ({"ramp_to_s": 0.7, "ramp_duration_s": 0}, "ramp_duration_s"),
-        ({"ramp_to_s": -0.7, "ramp_duration_s": 1}, "ramp_to_s"),
-        ({"ramp_to_s": 0.7, "ramp_duration_s": 1, "ramp_end_s": 3}, "ramp_duration_s"),
-        ({"ramp_to_s": 0.7, "ramp_start_s": 5, "ramp_end_s": 4}, "ramp_end_s"),
-        ({"sin_mean_s": 0.1, "sin_amplitude_s": 0.2, "sin_period_s": 1}, "sin_amplitude_s"),
-        ({"sin_mean_s": 0.1}, "sin_amplitude_s"),
-        ({"steps": "0:0.1,0:0.2"}, "steps"),
-        ({"steps": "0-0.1"}, "steps"),
-        ({"trace_t_s": "0,1,1", "trace_delay_s": "0.1,0.2,0.3"}, "trace_t_s"),
-        ({"trace_t_s": "0,1"}, "trace_delay_s"),
-        ({"trace_t_s": "0,x", "trace_delay_s": "0.1,0.2"}, "trace_t_s"),
-    ],
-)
-def test_settings_errors_name_the_key(settings, key):
-    with pytest.raises(ConfigError) as e:
-        config_from_settings(settings)
-    assert e.value.field == key
+def test_failed_change_changes_nothing():
+    cfg = LinkConfig(profile=ConstantDelay(0.2))
+    m = LinkModel(cfg, seed=0)
+    m.submit(None, 1.0, 0)
+    with pytest.raises(TypeError):
+        m.change({"delay_s": 0.5}, at_s=1.0)  # the model takes typed configurations only
+    for at_s in (math.nan, math.inf, 0.5):
+        with pytest.raises(ValueError):
+            m.change(LinkConfig(profile=ConstantDelay(0.5)), at_s=at_s)
+    assert m.config == cfg and m.pending_changes == ()
+    assert m.submit(None, 2.0, 1)[0].base_delay_s == 0.2
 
 
-def test_failed_apply_changes_nothing():
-    m = LinkModel(LinkConfig(profile=ConstantDelay(0.2)), seed=0)
-    with pytest.raises(ConfigError) as e:
-        m.apply({"delay_s": 0.5, "loss_p": 3}, at_s=0.0)
-    assert e.value.field == "loss_p"
-    assert m.settings()["delay_s"] == 0.2 and m.describe()["pending_changes"] == []
-
-
-@pytest.mark.parametrize(
-    ("words", "key"), [(["delay_s"], "delay_s"), (["=1"], "=1"), (["a=1", "a=2"], "a")]
-)
-def test_parse_assignments_errors(words, key):
-    with pytest.raises(ConfigError) as e:
-        parse_assignments(words)
-    assert e.value.field == key
-
-
-def test_trace_csv_errors(tmp_path):
-    bad_times = tmp_path / "bad.csv"
-    bad_times.write_text("t_s,delay_s\n0,0.1\n1,0.2\n1,0.3\n")
-    with pytest.raises(ConfigError) as e:
-        load_trace_csv(bad_times)
-    assert e.value.field == "t_s"
-    no_col = tmp_path / "nocol.csv"
-    no_col.write_text("time,delay_s\n0,0.1\n")
-    with pytest.raises(ConfigError) as e:
-        load_trace_csv(no_col)
-    assert e.value.field == "trace_file"
-    with pytest.raises(ConfigError) as e:
-        load_trace_csv(tmp_path / "missing.csv")
-    assert e.value.field == "trace_file"
+def test_model_rejects_untyped_config_and_seed():
+    with pytest.raises(TypeError):
+        LinkModel({"delay_s": 0.2}, seed=0)
+    with pytest.raises(ValueError):
+        LinkModel(LinkConfig(), seed=1.5)
+    with pytest.raises(ValueError):
+        LinkModel(LinkConfig(), seed=True)

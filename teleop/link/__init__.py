@@ -1,20 +1,21 @@
 """The link's latency/loss impairment model, pure and seeded.
 
 The same :class:`LinkModel` serves the in-process simulator (simulated time) and the
-``teleop link`` process (wall clock): times are arguments, randomness comes from its seed.
+``teleop link`` process (wall clock): times are arguments, randomness comes from its seed. It
+takes typed :class:`LinkConfig` values only; the ``KEY=VALUE`` text form and trace files are
+read at the edges, by :mod:`teleop.settings.link`.
 
 Modules:
     profiles    base delay d(t): constant, steps, ramp, sinusoid, trace
     jitter      named jitter distributions added to d(t)
     loss        Bernoulli and Gilbert–Elliott loss
-    config      LinkConfig, the frozen settings
-    settings    the key=value settings form (CLI and dicts)
+    config      LinkConfig, the frozen configuration, and KINDS, the registry of kinds
     records     Delivery, Drop, ChangeRecord, LinkCounters
     model       LinkModel: the queue (FIFO or reordering), duplication, runtime changes
-    trace_file  the CSV trace loader (the package's only I/O, for the process edge)
+    validate    NaN-safe checks of scalar parameters
 """
 
-from teleop.link.config import LinkConfig
+from teleop.link.config import KINDS, LinkConfig
 from teleop.link.jitter import (
     Jitter,
     LognormalJitter,
@@ -34,17 +35,9 @@ from teleop.link.profiles import (
     TraceDelay,
 )
 from teleop.link.records import ChangeRecord, Delivery, Drop, LinkCounters
-from teleop.link.settings import (
-    KNOWN_KEYS,
-    apply_settings,
-    config_from_settings,
-    parse_assignments,
-    settings_of,
-)
-from teleop.link.trace_file import load_trace_csv, resolve_trace_file
 
 __all__ = [
-    "KNOWN_KEYS",
+    "KINDS",
     "BernoulliLoss",
     "ChangeRecord",
     "ConstantDelay",
@@ -67,10 +60,4 @@ __all__ = [
     "StepsDelay",
     "TraceDelay",
     "UniformJitter",
-    "apply_settings",
-    "config_from_settings",
-    "load_trace_csv",
-    "parse_assignments",
-    "resolve_trace_file",
-    "settings_of",
 ]

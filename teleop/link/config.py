@@ -1,32 +1,37 @@
-"""The link's impairment settings as one frozen, validated value."""
+"""The link's impairment settings as one frozen, validated value, and the registry of kinds.
+
+:data:`KINDS` is the one registry of impairment kinds: family (``profile``, ``jitter``,
+``loss``) -> ``kind`` -> value class. It is read off the type unions ``DelayProfile``,
+``Jitter`` and ``LossModel``, so a new kind is added by writing its class and naming it in its
+family's union; :class:`LinkConfig`'s type checks and the text form's keys derive from it.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import get_args
 
 from teleop.errors import ConfigError
-from teleop.link._checks import probability
-from teleop.link.jitter import (
-    Jitter,
-    LognormalJitter,
-    NoJitter,
-    NormalJitter,
-    ParetoJitter,
-    UniformJitter,
-)
-from teleop.link.loss import BernoulliLoss, GilbertElliottLoss, LossModel, NoLoss
-from teleop.link.profiles import (
-    ConstantDelay,
-    DelayProfile,
-    RampDelay,
-    SinusoidDelay,
-    StepsDelay,
-    TraceDelay,
-)
+from teleop.link.jitter import Jitter, NoJitter
+from teleop.link.loss import LossModel, NoLoss
+from teleop.link.profiles import ConstantDelay, DelayProfile
+from teleop.link.validate import probability
 
-PROFILE_TYPES = (ConstantDelay, StepsDelay, RampDelay, SinusoidDelay, TraceDelay)
-JITTER_TYPES = (NoJitter, UniformJitter, NormalJitter, LognormalJitter, ParetoJitter)
-LOSS_TYPES = (NoLoss, BernoulliLoss, GilbertElliottLoss)
+
+def _by_kind(union: object) -> Mapping[str, type]:
+    return MappingProxyType({cls.kind: cls for cls in get_args(union)})
+
+
+KINDS: Mapping[str, Mapping[str, type]] = MappingProxyType(
+    {
+        "profile": _by_kind(DelayProfile),
+        "jitter": _by_kind(Jitter),
+        "loss": _by_kind(LossModel),
+    }
+)
+"""family -> kind -> value class, e.g. ``KINDS["jitter"]["normal"] is NormalJitter``."""
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,7 @@ class LinkConfig:
         loss: Loss model (see :mod:`teleop.link.loss`).
         dup_p: Probability in [0, 1] that a delivered message is duplicated once.
         reorder: False (default): FIFO, no message is released before one submitted earlier.
-            True: each message is released at its send time plus its own realized delay, so
+            True: each message is released at its send time plus its own chosen delay, so
             later messages may overtake earlier ones.
     """
 
@@ -50,12 +55,12 @@ class LinkConfig:
     reorder: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.profile, PROFILE_TYPES):
-            raise ConfigError("profile", self.profile, "must be a delay profile")
-        if not isinstance(self.jitter, JITTER_TYPES):
-            raise ConfigError("jitter", self.jitter, "must be a jitter distribution")
-        if not isinstance(self.loss, LOSS_TYPES):
-            raise ConfigError("loss", self.loss, "must be a loss model")
+        for family, classes in KINDS.items():
+            value = getattr(self, family)
+            if not isinstance(value, tuple(classes.values())):
+                raise ConfigError(
+                    family, value, f"must be a {family} of a kind in {sorted(classes)}"
+                )
         object.__setattr__(self, "dup_p", probability("dup_p", self.dup_p))
         if not isinstance(self.reorder, bool):
             raise ConfigError("reorder", self.reorder, "must be a bool")

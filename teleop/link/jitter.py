@@ -1,9 +1,9 @@
 """Jitter distributions: the random part added to the base delay d(t).
 
-The realized delay of a message sent at t is ``max(0, d(t) + J)``. When a draw of J is more
+The chosen delay of a message sent at t is ``max(0, d(t) + J)``. When a draw of J is more
 negative than d(t) (possible for ``uniform`` and ``normal``, whose J is zero-mean), the delay is
 clamped at 0: the message is released at its send time, never before. Clamping raises the mean
-of the realized delay above d(t) whenever jitter can exceed the mean; the ``lognormal`` and
+of the chosen delay above d(t) whenever jitter can exceed the mean; the ``lognormal`` and
 ``pareto`` jitters are non-negative and never clamp.
 
 Each distribution maps one uniform variate u in [0, 1) to a draw by its inverse CDF, so a
@@ -21,6 +21,9 @@ Distributions (``kind``: parameters):
                 mean scale_s / (α − 1) for α > 1, infinite variance for α <= 2. It equals a
                 classic Pareto (type I, minimum scale_s) shifted down by scale_s, so the added
                 delay starts at 0.
+
+Each class's ``kind`` names it and ``KEY_PREFIX`` + a field name is that field's key in the
+text form (``jitter_std_s``), which :mod:`teleop.settings.link` derives from them.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from dataclasses import dataclass
 from statistics import NormalDist
 from typing import ClassVar
 
-from teleop.link._checks import nonnegative, positive
+from teleop.link.validate import nonnegative, positive
 
 _STD_NORMAL = NormalDist()
 # rng.random() is in [0, 1); u = 0 would map to −inf under the normal inverse CDF.
@@ -43,9 +46,10 @@ def _std_normal_quantile(u: float) -> float:
 
 @dataclass(frozen=True)
 class NoJitter:
-    """J = 0: the realized delay is the base delay."""
+    """J = 0: the chosen delay is the base delay."""
 
     kind: ClassVar[str] = "none"
+    KEY_PREFIX: ClassVar[str] = "jitter_"
 
     def sample(self, u: float) -> float:
         """The jitter in [s] for the uniform variate ``u`` in [0, 1)."""
@@ -61,6 +65,7 @@ class UniformJitter:
     """
 
     kind: ClassVar[str] = "uniform"
+    KEY_PREFIX: ClassVar[str] = "jitter_"
     half_width_s: float
 
     def __post_init__(self) -> None:
@@ -73,13 +78,14 @@ class UniformJitter:
 
 @dataclass(frozen=True)
 class NormalJitter:
-    """J ~ N(0, std_s²); the realized delay is clamped at 0.
+    """J ~ N(0, std_s²); the chosen delay is clamped at 0.
 
     Attributes:
         std_s: Standard deviation in [s], >= 0.
     """
 
     kind: ClassVar[str] = "normal"
+    KEY_PREFIX: ClassVar[str] = "jitter_"
     std_s: float
 
     def __post_init__(self) -> None:
@@ -100,6 +106,7 @@ class LognormalJitter:
     """
 
     kind: ClassVar[str] = "lognormal"
+    KEY_PREFIX: ClassVar[str] = "jitter_"
     median_s: float
     sigma: float
 
@@ -122,6 +129,7 @@ class ParetoJitter:
     """
 
     kind: ClassVar[str] = "pareto"
+    KEY_PREFIX: ClassVar[str] = "jitter_"
     scale_s: float
     shape: float
 

@@ -8,6 +8,9 @@ the chain moves (Good → Bad with p_good_to_bad, Bad → Good with p_bad_to_goo
 For the Gilbert–Elliott chain the stationary probability of Bad is
 p_good_to_bad / (p_good_to_bad + p_bad_to_good), and with loss_in_good = 0, loss_in_bad = 1 the
 loss bursts are geometric with mean length 1 / p_bad_to_good messages.
+
+Each class's ``kind`` names it and ``KEY_PREFIX`` + a field name is that field's key in the
+text form (``ge_p_good_to_bad``), which :mod:`teleop.settings.link` derives from them.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from teleop.link._checks import probability
+from teleop.link.validate import probability
 
 
 @dataclass(frozen=True)
@@ -23,6 +26,7 @@ class NoLoss:
     """Every message gets through."""
 
     kind: ClassVar[str] = "none"
+    KEY_PREFIX: ClassVar[str] = "loss_"
 
 
 @dataclass(frozen=True)
@@ -34,6 +38,7 @@ class BernoulliLoss:
     """
 
     kind: ClassVar[str] = "bernoulli"
+    KEY_PREFIX: ClassVar[str] = "loss_"
     p: float
 
     def __post_init__(self) -> None:
@@ -52,6 +57,7 @@ class GilbertElliottLoss:
     """
 
     kind: ClassVar[str] = "gilbert_elliott"
+    KEY_PREFIX: ClassVar[str] = "ge_"
     p_good_to_bad: float
     p_bad_to_good: float
     loss_in_good: float = 0.0

@@ -7,11 +7,11 @@ from its seed. A process sleeps until :meth:`LinkModel.next_release_s` and calls
 
 Semantics:
     Per message, in submission order: the loss model decides (and the Gilbert–Elliott chain
-    advances); a kept message gets the realized delay ``max(0, d(t_send) + J)``; with
+    advances); a kept message gets the chosen delay ``max(0, d(t_send) + J)``; with
     probability ``dup_p`` a kept message gets one duplicate with the same payload and seq and
     its own, independent jitter draw. A dropped message is never duplicated. Every message
-    consumes the same five uniform variates whatever the settings, so a seeded run keeps its
-    random pattern when a setting changes.
+    consumes the same five uniform variates whatever the configuration, so a seeded run keeps
+    its random pattern when a setting changes.
 
     FIFO (``reorder=False``, the default): a message is never released before anything
     submitted earlier: ``release_i = max(t_send_i + delay_i, release_{i−1})``, where
@@ -25,18 +25,20 @@ Semantics:
     catches up. After an INCREASE, queued messages keep their release times and newer ones are
     released later, leaving a gap in the output.
 
-    When a change takes effect: ``apply(changes, at_s)`` requires ``at_s`` >= the latest send
+    When a change takes effect: ``change(config, at_s)`` requires ``at_s`` >= the latest send
     time already submitted (history is not rewritten) and >= the instant of the previous
-    change. The new settings apply to every message submitted after the call whose
+    change. The new configuration applies to every message submitted after the call whose
     ``t_send_s >= at_s``; a message with an earlier send time (only possible when ``at_s`` lies
-    ahead) still gets the settings in force before.
+    ahead) still gets the configuration in force before.
+
+    The model takes typed :class:`LinkConfig` values only; the ``KEY=VALUE`` text form is
+    parsed at the edges (:mod:`teleop.settings.link`).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Mapping
 from typing import Literal
 
 import numpy as np
@@ -44,7 +46,6 @@ import numpy as np
 from teleop.link.config import LinkConfig
 from teleop.link.loss import loss_step
 from teleop.link.records import ChangeRecord, Delivery, Drop, LinkCounters
-from teleop.link.settings import apply_settings, settings_of
 
 # Uniform variates per message: loss, Gilbert–Elliott transition, jitter, duplication,
 # duplicate's jitter.
@@ -55,7 +56,7 @@ class LinkModel:
     """One direction of an impaired link.
 
     Args:
-        config: The settings in force from the start.
+        config: The configuration in force from the start.
         seed: Seed of the model's random generator.
 
     Raises:
@@ -63,7 +64,7 @@ class LinkModel:
         ValueError: ``seed`` is not an int.
     """
 
-    def __init__(self, config: LinkConfig, seed: int = 0) -> None:
+    def __init__(self, config: LinkConfig, seed: int) -> None:
         _check_config(config)
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
             raise ValueError(f"seed={seed!r}: must be an int")
@@ -74,7 +75,7 @@ class LinkModel:
     # -- state -----------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Return to the state right after construction: initial settings and seed, empty."""
+        """Return to the state right after construction: initial configuration and seed, empty."""
         self._seed = self._initial_seed
         self._rng = np.random.default_rng(self._seed)
         self._config = self._initial_config  # in force for the next submission
@@ -113,8 +114,13 @@ class LinkModel:
 
     @property
     def config(self) -> LinkConfig:
-        """The latest settings: those of the last change (in force from its instant on)."""
+        """The latest configuration: that of the last change (in force from its instant on)."""
         return self._pending[-1][1] if self._pending else self._config
+
+    @property
+    def pending_changes(self) -> tuple[tuple[float, LinkConfig], ...]:
+        """(effective_s [s], config) of each change no submission has reached yet, in order."""
+        return tuple(self._pending)
 
     def __len__(self) -> int:
         """Messages (originals and duplicates) waiting in the link."""
@@ -206,7 +212,7 @@ class LinkModel:
                 self._queued_duplicates -= 1
             else:
                 self._delivered += 1
-                self._sum_delay_s += d.realized_delay_s
+                self._sum_delay_s += d.chosen_delay_s
                 self._sum_latency_s += d.latency_s
                 if self._max_latency_s is None or d.latency_s > self._max_latency_s:
                     self._max_latency_s = d.latency_s
@@ -217,42 +223,23 @@ class LinkModel:
         """The release time in [s] of the next queued message, None when the link is empty."""
         return self._heap[0][0] if self._heap else None
 
-    # -- settings --------------------------------------------------------------------------------
+    # -- configuration ---------------------------------------------------------------------------
 
-    def apply(self, changes: Mapping[str, object], at_s: float) -> ChangeRecord:
-        """Change settings while running (key=value form, see :mod:`teleop.link.settings`).
+    def change(self, config: LinkConfig, at_s: float) -> ChangeRecord:
+        """Change the configuration while running.
 
         Args:
-            changes: Keys to change; others keep their values.
+            config: The configuration in force from ``at_s``, whole.
             at_s: The change instant in [s]; see the module docstring for exactly which
-                messages it affects. Relative ramps and new traces start here.
+                messages it affects.
 
         Returns:
-            The change, with the full settings before and after.
-
-        Raises:
-            ConfigError: a key or value is invalid (``field`` names the key); nothing changes.
-            ValueError: ``at_s`` is not finite or precedes a submitted send time or the
-                previous change.
-        """
-        return self.replace_config(apply_settings(self.config, changes, at_s), at_s, changes)
-
-    def replace_config(
-        self, config: LinkConfig, at_s: float, requested: Mapping[str, object] | None = None
-    ) -> ChangeRecord:
-        """Like :meth:`apply`, with the new settings given whole.
-
-        Args:
-            config: The settings in force from ``at_s``.
-            at_s: The change instant in [s].
-            requested: What to record as requested; default: the full new settings.
-
-        Returns:
-            The change record.
+            The change, with the latest configuration before it and the new one.
 
         Raises:
             TypeError: ``config`` is not a :class:`LinkConfig`.
-            ValueError: as :meth:`apply`.
+            ValueError: ``at_s`` is not finite or precedes a submitted send time or the
+                previous change; nothing changes.
         """
         _check_config(config)
         at = float(at_s)
@@ -262,20 +249,10 @@ class LinkModel:
                 f"at_s={at_s!r}: must be finite and >= {floor_s} s (the latest send time or "
                 "change instant)"
             )
-        old = settings_of(self.config)
-        new = settings_of(config)
+        old = self.config
         self._pending.append((at, config))
         self._last_change_s = at
-        return ChangeRecord(
-            effective_s=at,
-            requested=dict(requested) if requested is not None else dict(new),
-            old=old,
-            new=new,
-        )
-
-    def settings(self) -> dict[str, object]:
-        """The latest settings as a plain dict (for ``teleop link get``); round-trips."""
-        return settings_of(self.config)
+        return ChangeRecord(effective_s=at, old=old, new=config)
 
     def counters(self) -> LinkCounters:
         """A snapshot of the counters and delay statistics."""
@@ -288,21 +265,10 @@ class LinkModel:
             duplicates_delivered=self._duplicates_delivered,
             queued=len(self._heap) - self._queued_duplicates,
             queued_duplicates=self._queued_duplicates,
-            mean_realized_delay_s=self._sum_delay_s / n if n else None,
+            mean_chosen_delay_s=self._sum_delay_s / n if n else None,
             mean_latency_s=self._sum_latency_s / n if n else None,
             max_latency_s=self._max_latency_s,
         )
-
-    def describe(self) -> dict[str, object]:
-        """Settings, seed, scheduled changes and counters as one plain dict."""
-        return {
-            "settings": self.settings(),
-            "seed": self._seed,
-            "pending_changes": [
-                {"effective_s": at, "settings": settings_of(c)} for at, c in self._pending
-            ],
-            "counters": self.counters().as_dict(),
-        }
 
 
 def _check_config(config: object) -> None:

@@ -13,7 +13,11 @@ Profiles:
                     amplitude_s <= mean_s so that d(t) >= 0.
     TraceDelay      a recorded trace: linear interpolation between samples, held at the first
                     and last sample beyond the ends; ``start_s`` maps the trace's t = 0 to the
-                    link's time axis. Load one from CSV with :func:`teleop.link.trace_file`.
+                    link's time axis. The process edge loads one from CSV
+                    (:mod:`teleop.settings.trace_file`).
+
+Each class's ``kind`` names it and ``KEY_PREFIX`` + a field name is that field's key in the
+text form (``ramp_start_s``), which :mod:`teleop.settings.link` derives from them.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from teleop.errors import ConfigError
-from teleop.link._checks import finite, nonnegative, positive
+from teleop.link.validate import finite, nonnegative, positive
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,7 @@ class ConstantDelay:
     """
 
     kind: ClassVar[str] = "constant"
+    KEY_PREFIX: ClassVar[str] = ""
     delay_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -61,6 +66,7 @@ class StepsDelay:
     """
 
     kind: ClassVar[str] = "steps"
+    KEY_PREFIX: ClassVar[str] = ""
     steps: tuple[tuple[float, float], ...]
 
     def __post_init__(self) -> None:
@@ -94,6 +100,7 @@ class RampDelay:
     """
 
     kind: ClassVar[str] = "ramp"
+    KEY_PREFIX: ClassVar[str] = "ramp_"
     start_s: float
     end_s: float
     from_s: float
@@ -130,6 +137,7 @@ class SinusoidDelay:
     """
 
     kind: ClassVar[str] = "sinusoid"
+    KEY_PREFIX: ClassVar[str] = "sin_"
     mean_s: float
     amplitude_s: float
     period_s: float
@@ -169,6 +177,7 @@ class TraceDelay:
     """
 
     kind: ClassVar[str] = "trace"
+    KEY_PREFIX: ClassVar[str] = "trace_"
     t_s: np.ndarray
     delay_s: np.ndarray
     start_s: float = 0.0

@@ -1,12 +1,15 @@
 """What the link model reports: per-message fates, runtime changes, and counters.
 
-All are immutable values with plain fields, so a process can publish them as they are.
+All are immutable values. The delay the model gives a message is its *chosen* delay
+(``chosen_delay_s``); the delay a process measures around the model is not the model's concern.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from typing import Literal
+
+from teleop.link.config import LinkConfig
 
 
 @dataclass(frozen=True)
@@ -19,8 +22,8 @@ class Delivery:
         t_send_s: Submission time in [s].
         base_delay_s: The profile's delay d(t_send) in [s].
         jitter_s: The jitter draw in [s] (may be negative for uniform/normal).
-        realized_delay_s: max(0, base_delay_s + jitter_s) in [s].
-        release_s: When the message leaves the link in [s]: t_send_s + realized_delay_s with
+        chosen_delay_s: The delay the model chose, max(0, base_delay_s + jitter_s) in [s].
+        release_s: When the message leaves the link in [s]: t_send_s + chosen_delay_s with
             ``reorder``; under FIFO, max of that and the release of the message submitted before.
         fate: "delivered" for the original, "duplicate" for the copy.
     """
@@ -30,19 +33,19 @@ class Delivery:
     t_send_s: float
     base_delay_s: float
     jitter_s: float
-    realized_delay_s: float
+    chosen_delay_s: float
     release_s: float
     fate: Literal["delivered", "duplicate"]
 
     @property
     def latency_s(self) -> float:
-        """Time from submission to release in [s] (realized delay plus any FIFO hold)."""
+        """Time from submission to release in [s] (chosen delay plus any FIFO hold)."""
         return self.release_s - self.t_send_s
 
     @property
     def hold_s(self) -> float:
         """Time in [s] the message waits behind earlier ones under FIFO (0 with reorder)."""
-        return self.release_s - (self.t_send_s + self.realized_delay_s)
+        return self.release_s - (self.t_send_s + self.chosen_delay_s)
 
 
 @dataclass(frozen=True)
@@ -62,41 +65,20 @@ class Drop:
     fate: Literal["dropped"] = "dropped"
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True)
 class ChangeRecord:
-    """A runtime settings change, for the caller to publish.
+    """A runtime change of the configuration, for the caller to publish.
 
     Attributes:
-        effective_s: The change instant in [s]: the new settings apply to every message
+        effective_s: The change instant in [s]: the new configuration applies to every message
             submitted after the change whose send time is >= effective_s.
-        requested: The changes as given.
-        old: The full settings before the change (see :func:`settings_of`).
-        new: The full settings after the change.
+        old: The latest configuration before the change.
+        new: The configuration in force from ``effective_s``.
     """
 
     effective_s: float
-    requested: dict[str, object]
-    old: dict[str, object]
-    new: dict[str, object]
-
-    def changed(self) -> dict[str, tuple[object, object]]:
-        """key -> (old, new) for every key whose value differs (absent on one side: None)."""
-        keys = list(self.old) + [k for k in self.new if k not in self.old]
-        return {
-            k: (self.old.get(k), self.new.get(k))
-            for k in keys
-            if self.old.get(k) != self.new.get(k)
-        }
-
-    def as_dict(self) -> dict[str, object]:
-        """A plain dict with the fields and ``changed``."""
-        return {
-            "effective_s": self.effective_s,
-            "requested": dict(self.requested),
-            "old": dict(self.old),
-            "new": dict(self.new),
-            "changed": {k: list(v) for k, v in self.changed().items()},
-        }
+    old: LinkConfig
+    new: LinkConfig
 
 
 @dataclass(frozen=True)
@@ -114,8 +96,8 @@ class LinkCounters:
         duplicates_delivered: Duplicate copies released.
         queued: Originals waiting in the link.
         queued_duplicates: Duplicate copies waiting in the link.
-        mean_realized_delay_s: Mean realized delay of the delivered originals in [s], None
-            before the first delivery.
+        mean_chosen_delay_s: Mean chosen delay of the delivered originals in [s], None before
+            the first delivery.
         mean_latency_s: Mean release − send time of the delivered originals in [s] (includes
             FIFO hold), None before the first delivery.
         max_latency_s: Largest release − send time of a delivered original in [s], or None.
@@ -128,7 +110,7 @@ class LinkCounters:
     duplicates_delivered: int = 0
     queued: int = 0
     queued_duplicates: int = 0
-    mean_realized_delay_s: float | None = None
+    mean_chosen_delay_s: float | None = None
     mean_latency_s: float | None = None
     max_latency_s: float | None = None
 

@@ -1,11 +1,12 @@
-"""The simulated Baxter right arm: RK4 physics with torque saturation and joint-limit stops.
+"""The plant as one component: physics, the command gate and the holding controller.
 
-The plant integrates f0, eq. (3), with the URDF damping, at a fixed physics rate
-(:class:`teleop.sim.core.PlantCore` does the stepping, splitting steps at arrival instants).
+Used unchanged by the in-process experiment and by the plant-server process; only who calls
+:meth:`PlantCore.run_until` (a simulated loop, a lockstep tick, a realtime 1-kHz loop) differs.
 
-Applied torque: each command is clamped to the effort limits. Joint position limits are enforced
-physically by stiff damped springs beyond each limit (a "hard stop" model): past a limit the
-joint feels −k (q − q_lim) − b q̇, unclamped, as a mechanical stop would push back.
+Holding (INIT and HOLD): τ = G(q_l) + K_p (q_l − q) − K_d q̇, clamped to the effort limits, with
+q_l the latched pose (the initial pose in INIT, the pose at the instant of latching in HOLD),
+evaluated at every physics step. At rest at q_l it is exactly the gravity-holding torque, the
+input history both the plant and the controller assume before t = 0 (findings.md §7).
 """
 
 from __future__ import annotations
@@ -14,62 +15,149 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleop.control.history import BREAKPOINT_TOL_S
+from teleop.control.integrate import rk4_step
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
+from teleop.sim.gate import CommandGate, Fate, GateConfig
+from teleop.sim.plant import PlantConfig, PlantDynamics
+
+#: Holding gains: stiff enough to stop the arm within a few centiradians from tracking speeds,
+#: critically damped for the URDF inertias at the default poses.
+HOLD_KP_NM_PER_RAD = (400.0, 400.0, 200.0, 200.0, 30.0, 30.0, 20.0)
+HOLD_KD_NMS_PER_RAD = (60.0, 60.0, 30.0, 30.0, 3.0, 3.0, 2.0)
 
 
 @dataclass(frozen=True)
-class PlantConfig:
-    """Physics parameters.
+class HoldConfig:
+    """Gains of the holding controller.
 
     Attributes:
-        physics_rate_hz: Rate of the fixed RK4 grid, in [Hz].
-        limit_stiffness_Nm_per_rad: Stiffness k of the joint-limit stops, in [N·m/rad].
-        limit_damping_Nms_per_rad: Damping b of the joint-limit stops, in [N·m·s/rad].
+        kp_Nm_per_rad: Proportional gains K_p, (7,), in [N·m/rad].
+        kd_Nms_per_rad: Derivative gains K_d, (7,), in [N·m·s/rad].
     """
 
-    physics_rate_hz: float = 1000.0
-    limit_stiffness_Nm_per_rad: float = 500.0
-    limit_damping_Nms_per_rad: float = 10.0
+    kp_Nm_per_rad: tuple[float, ...] = HOLD_KP_NM_PER_RAD
+    kd_Nms_per_rad: tuple[float, ...] = HOLD_KD_NMS_PER_RAD
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.physics_rate_hz) and self.physics_rate_hz > 0):
-            raise ConfigError("physics_rate_hz", self.physics_rate_hz, "must be finite and > 0")
-        for name in ("limit_stiffness_Nm_per_rad", "limit_damping_Nms_per_rad"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ConfigError(name, v, "must be finite and >= 0")
-
-    @property
-    def dt_s(self) -> float:
-        """The physics step, in [s]."""
-        return 1.0 / self.physics_rate_hz
+        for name in ("kp_Nm_per_rad", "kd_Nms_per_rad"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (NQ,) or not np.all(np.isfinite(v) & (v >= 0)):
+                raise ConfigError(name, getattr(self, name), "must be 7 finite values >= 0")
 
 
-class PlantDynamics:
-    """ẋ of the physical arm for a commanded torque: saturation, damping, limit stops."""
+@dataclass(frozen=True)
+class Arrival:
+    """A payload reaching the plant.
 
-    def __init__(self, arm: ArmModel, config: PlantConfig) -> None:
+    Attributes:
+        t_s: When it arrives (plant time), in [s].
+        payload: The TorqueCommand bytes as received.
+        now_s: The time the gate ages it against (``t_s`` of the plant clock in simulated modes,
+            the wall clock in realtime), in [s].
+    """
+
+    t_s: float
+    payload: bytes
+    now_s: float
+
+
+class PlantCore:
+    """The simulated arm behind its gate.
+
+    Args:
+        arm: The arm model.
+        q0: Initial pose (at rest), (7,), in [rad].
+        plant: Physics parameters.
+        gate: Gate parameters.
+        hold: Holding gains.
+        t0_s: Initial plant time, in [s].
+    """
+
+    def __init__(
+        self,
+        arm: ArmModel,
+        q0: np.ndarray,
+        plant: PlantConfig | None = None,
+        gate: GateConfig | None = None,
+        hold: HoldConfig | None = None,
+        t0_s: float = 0.0,
+    ) -> None:
         self.arm = arm
-        self.config = config
+        self.dynamics = PlantDynamics(arm, plant or PlantConfig())
+        self.gate = CommandGate(gate or GateConfig(), arm.effort_limit_Nm)
+        h = hold or HoldConfig()
+        self._kp = np.asarray(h.kp_Nm_per_rad, dtype=float)
+        self._kd = np.asarray(h.kd_Nms_per_rad, dtype=float)
+        self.x = np.concatenate((np.asarray(q0, dtype=float), np.zeros(NQ)))
+        self.t_s = float(t0_s)
+        self.latched_q = self.x[:NQ].copy()
+        self.command_tau = np.zeros(NQ)  # the held command in ACTIVE
+        self.tau_applied = self.hold_torque()
+        self.fates: list[tuple[float, Fate, int | None]] = []  # (time, fate, seq), if recording
+        self.record_fates = False
 
-    def saturate(self, tau: np.ndarray) -> np.ndarray:
-        """Clamp to the effort limits, (7,), in [N·m]; the caller rejects non-finite torques."""
-        lim = self.arm.effort_limit_Nm
-        return np.clip(tau, -lim, lim)
+    # --- holding ---------------------------------------------------------------------------
 
-    def limit_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Torque of the joint-limit stops at (q, q̇), (7,), in [N·m]; zero inside the limits."""
-        c = self.config
-        over = np.maximum(q - self.arm.upper_limit_rad, 0.0)
-        under = np.minimum(q - self.arm.lower_limit_rad, 0.0)
-        engaged = (over > 0) | (under < 0)
-        return -c.limit_stiffness_Nm_per_rad * (over + under) - np.where(
-            engaged, c.limit_damping_Nms_per_rad * v, 0.0
-        )
+    def hold_torque(self) -> np.ndarray:
+        """G(q_l) + K_p (q_l − q) − K_d q̇, clamped, at the current state, (7,), [N·m]."""
+        q, v = self.x[:NQ], self.x[NQ:]
+        tau = self.arm.gravity(self.latched_q) + self._kp * (self.latched_q - q) - self._kd * v
+        return self.dynamics.saturate(tau)
 
-    def __call__(self, x: np.ndarray, tau_applied: np.ndarray) -> np.ndarray:
-        q, v = x[:NQ], x[NQ:]
-        return np.concatenate(
-            (v, self.arm.acceleration(q, v, tau_applied + self.limit_torque(q, v)))
-        )
+    def _torque_now(self) -> np.ndarray:
+        return self.command_tau if self.gate.mode == "ACTIVE" else self.hold_torque()
+
+    def request_hold(self, reason: str) -> None:
+        """Latch HOLD at the current pose (an operator's or a user's request)."""
+        self.gate.hold(reason)
+        self.latched_q = self.x[:NQ].copy()
+
+    def rearm(self) -> bool:
+        """Leave HOLD (to INIT, holding the latched pose until a command); False if not held."""
+        return self.gate.rearm()
+
+    # --- commands and physics --------------------------------------------------------------
+
+    def _offer(self, arrival: Arrival) -> Fate:
+        fate, cmd, tau = self.gate.offer(arrival.payload, arrival.now_s, arrival.t_s)
+        if tau is not None:
+            self.command_tau = tau
+        if self.record_fates:
+            self.fates.append((arrival.t_s, fate, None if cmd is None else cmd.seq))
+        return fate
+
+    def _watchdog(self) -> None:
+        if self.gate.watchdog(self.t_s):
+            self.latched_q = self.x[:NQ].copy()
+
+    def run_until(self, t1_s: float, arrivals: list[Arrival] = ()) -> None:  # type: ignore[assignment]
+        """Advance the plant to ``t1_s``, delivering each arrival at its time (in order).
+
+        Arrivals at or before the current time (within 1e-12 s) are delivered at once. Physics
+        steps lie on the global grid of the physics rate and are split at arrival instants, so
+        the zero-order hold of each command starts exactly when it arrives. The watchdog runs
+        at every step boundary, on the plant clock.
+        """
+        dt = self.dynamics.config.dt_s
+        queue = sorted(arrivals, key=lambda a: a.t_s)
+        qi = 0
+        while qi < len(queue) and queue[qi].t_s <= self.t_s + BREAKPOINT_TOL_S:
+            self._offer(queue[qi])
+            qi += 1
+        while self.t_s < t1_s - BREAKPOINT_TOL_S:
+            k_next = np.floor(self.t_s / dt + 1e-6) + 1
+            t_next = min(k_next * dt, t1_s)
+            if qi < len(queue) and queue[qi].t_s < t_next - BREAKPOINT_TOL_S:
+                t_next = queue[qi].t_s
+            tau = self._torque_now()
+            self.tau_applied = tau
+            self.x = rk4_step(self.dynamics, self.x, tau, t_next - self.t_s)
+            self.t_s = t_next
+            while qi < len(queue) and queue[qi].t_s <= self.t_s + BREAKPOINT_TOL_S:
+                self._offer(queue[qi])
+                qi += 1
+            self._watchdog()
+        for a in queue[qi:]:  # arrivals stamped after t1 (should not happen): deliver at t1
+            self._offer(a)

@@ -1,10 +1,10 @@
-"""Reading a delay trace from CSV: the only I/O in :mod:`teleop.link`, for the process edge.
+"""Reading a delay trace from CSV, at the process edge.
 
 The file has a header row naming at least the columns ``t_s`` (sample time [s], strictly
 increasing) and ``delay_s`` (delay [s], >= 0); other columns are ignored, blank lines and lines
-starting with ``#`` are skipped. The key=value settings form cannot read files, so a process
-turns ``trace_file=PATH`` into ``trace_t_s``/``trace_delay_s`` lists with
-:func:`resolve_trace_file` before handing the settings to the model.
+starting with ``#`` are skipped. :func:`teleop.settings.link.apply_settings` reads no files, so
+a process turns ``trace_file=PATH`` into ``trace_t_s``/``trace_delay_s`` lists with
+:func:`resolve_trace_file` before it builds the configuration.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def resolve_trace_file(changes: Mapping[str, object]) -> dict[str, object]:
     """Replace a ``trace_file`` key by the ``trace_t_s``/``trace_delay_s`` lists it holds.
 
     Args:
-        changes: Settings in key=value or dict form.
+        changes: Settings in KEY=VALUE or dict form.
 
     Returns:
         A copy of ``changes`` without ``trace_file``; unchanged if it had none.

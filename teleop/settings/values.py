@@ -1,4 +1,4 @@
-"""Text or typed values of the key=value settings form turned into numbers, lists and bools.
+"""Text or typed values of the KEY=VALUE settings form turned into numbers, lists and bools.
 
 Each parser takes the settings key, so its ``ConfigError`` names the key. Range checks are the
 value types' job (:mod:`teleop.link.profiles` and friends); these only convert.

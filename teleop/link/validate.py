@@ -1,4 +1,4 @@
-"""NaN-safe scalar checks shared by the link's value types; each raises ``ConfigError``.
+"""NaN-safe validators of the link's scalar parameters; each raises ``ConfigError``.
 
 Every check tests finiteness before comparing, so a NaN can never pass a range test.
 """

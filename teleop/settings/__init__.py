@@ -1,0 +1,1 @@
+"""Text settings read at the process edges (KEY=VALUE words, flags, files) as typed configs."""
