@@ -1,7 +1,8 @@
 """The plant server: the simulated Baxter right arm as a Zenoh process (``teleop plant``).
 
-It runs :class:`teleop.sim.core.PlantCore` unchanged (the in-process experiment's plant), so a
-lockstep run reproduces ``teleop experiment`` bit for bit.
+It runs :class:`teleop.loop.plant.PlantNode` around :class:`teleop.sim.plant.Plant`, the very
+loop ``teleop experiment`` runs in process, so a lockstep run reproduces it bit for bit. The
+package is the process's shell: ``config.py`` (its settings) and ``main.py`` (flags, session).
 
 Keys (under ``--prefix``, default ``teleop/baxter``; teleop/messages/SCHEMA.md):
     ``cmd``           TorqueCommand in (realtime), a FIFO channel drained every physics step;
@@ -20,14 +21,14 @@ Modes (the gate's, :mod:`teleop.sim.gate`):
     HOLD     latched by the watchdog (no valid command for ``max_gap_s``: the last command stays
              applied during that gap) or by a ``hold`` request; holds the pose q_l latched at
              that instant with τ = G(q_l) + K_p (q_l − q) − K_d q̇ (clamped; gains in
-             :mod:`teleop.sim.core`), which stops the arm within 0.05 rad of q_l from the
+             :mod:`teleop.sim.plant`), which stops the arm within 0.05 rad of q_l from the
              default trajectory's speeds (tests/test_plant_core.py). Late or new commands are
              counted as ``held``; only a ``rearm`` query leaves HOLD, to INIT, and resets the
              sequence tracking so that a restarted operator (``seq`` from 0) is accepted;
     STOPPED  the final status: the process holds the arm and exits.
 
 Joint position limits are physical: past a limit the joint meets a stiff damped spring
-(:mod:`teleop.sim.plant`); nothing else stops the arm there. Every command's fate is counted:
+(:mod:`teleop.sim.dynamics`); nothing else stops the arm there. Every command's fate is counted:
 ``received = applied + stale + out_of_order + invalid + held``.
 
 Clocks:

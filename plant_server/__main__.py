@@ -2,7 +2,7 @@
 
 import sys
 
-from teleop.commands.plant import main
+from plant_server.main import main
 
 if __name__ == "__main__":
     sys.exit(main())

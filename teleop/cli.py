@@ -20,9 +20,26 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+#: The entry-point group through which process packages add their subcommands.
+COMMANDS_GROUP = "teleop.commands"
+
+
+class SubcommandLoadError(TeleopError):
+    """A subcommand's package is installed but cannot be imported (a broken install)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The root parser with every subcommand registered."""
-    from teleop.commands import experiment
+    """The root parser: the library's commands, then every registered process subcommand.
+
+    The process packages (plant, link, operator, viewer) are found through the
+    ``teleop.commands`` entry points, so the library never imports them.
+
+    Raises:
+        SubcommandLoadError: a registered subcommand does not import.
+    """
+    from importlib.metadata import entry_points
+
+    from teleop.commands import demo, experiment
 
     parser = OneLineParser(
         prog="teleop",
@@ -31,12 +48,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     experiment.register(sub)
-    for name in ("plant", "link", "operate", "viewer", "demo"):
+    for ep in sorted(entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
         try:
-            module = __import__(f"teleop.commands.{name}", fromlist=["register"])
-        except ModuleNotFoundError:
-            continue
-        module.register(sub)
+            register = ep.load()
+        except ImportError as exc:
+            msg = f"subcommand {ep.name!r} ({ep.value}) does not load: {exc}"
+            raise SubcommandLoadError(msg) from None
+        register(sub)
+    demo.register(sub)
     return parser
 
 
@@ -63,7 +82,12 @@ def run_reporting_errors(prog: str, func: Callable[[argparse.Namespace], object]
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``teleop`` command line; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser()
+    except SubcommandLoadError as exc:
+        print(f"teleop: error: {exc}", file=sys.stderr)
+        return 1
+    args = parser.parse_args(argv)
     return run_reporting_errors(f"teleop {args.command}", args.func, args)
 
 

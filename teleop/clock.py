@@ -1,20 +1,37 @@
-"""Clocks, injected into the processes' loops.
+"""Clocks, injected into every loop: no loop reads the wall clock itself.
 
-``realtime`` mode runs on :class:`WallClock`; ``lockstep`` mode has no clock object: the plant's
-simulated time travels in the messages and every process uses the ``t_s`` it receives.
+Two modes of running (:class:`ClockMode`): ``realtime`` loops run on a :class:`WallClock`;
+``lockstep`` loops are driven by the plant's ticks (simulated time travels in the messages) and
+use their clock only for stamps and wall-clock timeouts. The in-process run uses a
+:class:`SimClock`, whose time is whatever the driver sets, so that no wall time reaches a
+message and a run is deterministic to the bit.
 """
 
 from __future__ import annotations
 
+import enum
 import time
 from typing import Protocol
 
 
+class ClockMode(enum.StrEnum):
+    """How a run's processes keep time."""
+
+    REALTIME = "realtime"
+    """Each process follows its own monotonic clock; the plant integrates to the present."""
+    LOCKSTEP = "lockstep"
+    """The plant's simulated ticks drive every process; nothing sleeps."""
+
+
 class Clock(Protocol):
-    """Time in [s] since the clock's epoch, and a way to wait for it."""
+    """Monotonic seconds since the clock's epoch, Unix wall time for stamps, and a wait."""
 
     def now_s(self) -> float:
-        """Seconds since the epoch."""
+        """Seconds since the epoch, in [s]."""
+        ...
+
+    def wall_s(self) -> float:
+        """Unix wall time for the ``wall_s`` stamp of messages, in [s]."""
         ...
 
     def sleep_until(self, t_s: float) -> None:
@@ -23,7 +40,11 @@ class Clock(Protocol):
 
 
 class WallClock:
-    """Monotonic seconds since construction (or since ``origin_monotonic_s``)."""
+    """Monotonic seconds since construction (or since ``origin_monotonic_s``).
+
+    Args:
+        origin_monotonic_s: The ``time.monotonic()`` reading that is t = 0; default: now.
+    """
 
     def __init__(self, origin_monotonic_s: float | None = None) -> None:
         self.origin = time.monotonic() if origin_monotonic_s is None else origin_monotonic_s
@@ -31,6 +52,10 @@ class WallClock:
     def now_s(self) -> float:
         """Seconds since the origin, from ``time.monotonic``."""
         return time.monotonic() - self.origin
+
+    def wall_s(self) -> float:
+        """``time.time()``."""
+        return time.time()
 
     def sleep_until(self, t_s: float) -> None:
         """Sleep until ``t_s``; the last 0.3 ms is spent yielding, for sub-ms accuracy."""
@@ -41,6 +66,28 @@ class WallClock:
             time.sleep(remaining - 3e-4 if remaining > 1e-3 else 0)
 
 
-def wall_time_s() -> float:
-    """Unix wall time, for the ``wall_s`` stamp of messages."""
-    return time.time()
+class SimClock:
+    """Simulated time, set by whoever drives the run; ``wall_s`` is the same simulated time.
+
+    Args:
+        t0_s: The initial time, in [s].
+    """
+
+    def __init__(self, t0_s: float = 0.0) -> None:
+        self.t_s = float(t0_s)
+
+    def now_s(self) -> float:
+        """The simulated time, in [s]."""
+        return self.t_s
+
+    def wall_s(self) -> float:
+        """The simulated time again (messages stay deterministic), in [s]."""
+        return max(self.t_s, 0.0)
+
+    def sleep_until(self, t_s: float) -> None:
+        """Jump to ``t_s`` if it lies ahead."""
+        self.t_s = max(self.t_s, float(t_s))
+
+    def advance_to(self, t_s: float) -> None:
+        """Set the time (never backwards), in [s]."""
+        self.sleep_until(t_s)

@@ -1,4 +1,10 @@
-"""``teleop link``: the latency link process, and ``teleop link get`` / ``set`` to control it."""
+"""``teleop link`` (also ``python -m teleop_link``): the latency link process, and
+``teleop link get`` / ``set`` to control it.
+
+Thin: parse the flags into a :class:`~teleop_link.config.LinkProcessConfig` (the KEY=VALUE
+settings parsed once, here, into typed configs), open the session with ``with``, run the link's
+loop (:mod:`teleop.loop.link`) and write the report whatever stops it.
+"""
 
 from __future__ import annotations
 
@@ -6,19 +12,25 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
+from dataclasses import replace
 
-from teleop.errors import ConfigError, DecodeError
-from teleop.link import config_from_settings, parse_assignments, resolve_trace_file
-from teleop.link.config import LinkConfig
-from teleop.link.process import run
-from teleop.link.relay import LinkProcessConfig, one_line
+from teleop.clock import ClockMode, WallClock
+from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.loop.link import COMMAND, LinkNode, one_line, run_lockstep, run_realtime
 from teleop.messages import ENCODING, Keys, LinkControl, decode, encode
+from teleop.settings.flags import add_flags, build
+from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
+from teleop.transport.signals import install_termination_handlers
 from teleop.transport.zenoh_io import (
+    LOSSY,
     ZenohConfig,
+    ZenohTransport,
     add_zenoh_flags,
     open_session,
     zenoh_config_from_args,
 )
+from teleop_link.config import LinkProcessConfig
 
 EFFECT_HELP = (
     "A change takes effect for every message the link receives after the instant it processes "
@@ -27,7 +39,7 @@ EFFECT_HELP = (
     "at that instant."
 )
 KEYS_HELP = (
-    "Keys (see teleop.link.settings): profile, delay_s, steps, ramp_to_s, ramp_duration_s, "
+    "Keys (see teleop.settings.link): profile, delay_s, steps, ramp_to_s, ramp_duration_s, "
     "ramp_end_s, ramp_start_s, ramp_from_s, sin_*, trace_*, jitter, jitter_*, loss, loss_p, ge_*, "
     "dup_p, reorder; trace_file=CSV is read by this command and sent as trace_t_s/trace_delay_s."
 )
@@ -55,14 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--set jitter=normal --set jitter_std_s=0.01;  teleop link set delay_s=0.5 --connect "
         "tcp/127.0.0.1:7447;  teleop link get --connect tcp/127.0.0.1:7447",
     )
-    p.add_argument(
-        "--clock",
-        choices=("realtime", "lockstep"),
-        default="realtime",
-        help="realtime: wall clock, messages released at their release time (default); "
-        "lockstep: one CommandBatch per plant tick on cmd/lockstep, nothing sleeps",
-    )
-    p.add_argument("--rate", type=float, default=100.0, help="lockstep tick rate [Hz] (100)")
+    add_flags(p, LinkProcessConfig)
     p.add_argument(
         "--set",
         dest="settings",
@@ -77,22 +82,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="state-path impairment, repeatable, realtime only (default: forward at once)",
+        help="state-path impairment, repeatable (default: forward at once)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the impairment model (0)")
     p.add_argument(
         "--trace-file",
         metavar="FILE",
         help="command-path delay trace, CSV with columns t_s, delay_s; its t = 0 plays at the "
         "link's start (or at --set trace_start_s=S)",
-    )
-    p.add_argument("--report", metavar="FILE", help="write the JSON report here at exit")
-    p.add_argument(
-        "--lockstep-timeout",
-        type=float,
-        default=10.0,
-        metavar="S",
-        help="lockstep: longest wait [s] for the next state/command once started (10)",
     )
     add_zenoh_flags(p)
     p.set_defaults(func=run_process)
@@ -142,37 +138,85 @@ def config_from_args(args: argparse.Namespace) -> LinkProcessConfig:
     Raises:
         ConfigError: a flag or setting is invalid (named in the message).
     """
-    settings = parse_assignments(_words(args.settings))
+    settings = parse_assignments(args.settings)
     if args.trace_file is not None:
         if "trace_file" in settings:
             raise ConfigError("--trace-file", args.trace_file, "also given as --set trace_file")
         settings["trace_file"] = args.trace_file
     command = config_from_settings(resolve_trace_file(settings), at_s=0.0)
-    state_settings = parse_assignments(_words(args.state_settings))
-    state = config_from_settings(resolve_trace_file(state_settings), at_s=0.0)
-    if args.clock == "lockstep" and state != LinkConfig():
-        raise ConfigError("--state-set", " ".join(args.state_settings), "realtime only")
-    return LinkProcessConfig(
-        keys=Keys(args.prefix),
-        clock=args.clock,
-        rate_hz=args.rate,
-        command=command,
-        state=state,
-        seed=args.seed,
-        lockstep_timeout_s=args.lockstep_timeout,
-        report_path=args.report,
+    state = config_from_settings(resolve_trace_file(parse_assignments(args.state_settings)))
+    config = build(LinkProcessConfig, args)
+    config = replace(config, loop=replace(config.loop, command=command, state=state))
+    if config.report_path is not None:  # fail now, not at the end
+        try:
+            config.report_path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            msg = f"cannot create its folder: {exc.strerror}"
+            raise ConfigError("--report", str(config.report_path), msg) from None
+    return config
+
+
+def serve(session, keys: Keys, config: LinkProcessConfig) -> dict[str, object]:
+    """Run the link on an open session until SIGINT/SIGTERM; write the report; return it.
+
+    Raises:
+        TeleopError: lockstep cannot go on (after writing the report).
+    """
+    clock = WallClock()
+    qos = {keys.link_telemetry: LOSSY}
+    transport = ZenohTransport(session, clock, qos)
+    node = LinkNode(config.loop, keys, transport, clock)
+    lockstep = config.loop.clock is ClockMode.LOCKSTEP
+    for key in (
+        (keys.command_lockstep, keys.state_lockstep) if lockstep else (keys.command, keys.state)
+    ):
+        transport.publisher(key)  # declared before the token: the peers see them at once
+    inbox = transport.subscribe([keys.command_raw, keys.state_raw])
+    queries = transport.queryable(keys.link_control)
+    transport.announce(keys.link_alive)
+    print(
+        f"teleop link: {config.loop.clock.value}, listening on {keys.command_raw} and "
+        f"{keys.state_raw}",
+        file=sys.stderr,
+        flush=True,
     )
-
-
-def _words(items: list[str]) -> list[str]:
-    return [w for item in items for w in item.split()]
+    error: TeleopError | None = None
+    try:
+        (run_lockstep if lockstep else run_realtime)(node, inbox, queries)
+    except KeyboardInterrupt:  # SIGINT/SIGTERM (Terminated): the normal way to stop
+        pass
+    except TeleopError as exc:
+        error = exc
+    report = node.report()
+    cmd = report["channels"][COMMAND]
+    print(
+        f"teleop link: stopped; commands submitted {cmd['submitted']}, delivered "
+        f"{cmd['delivered']}, dropped {cmd['dropped']}, queued {cmd['queued']}, "
+        f"undecodable {cmd['undecodable']}",
+        file=sys.stderr,
+        flush=True,
+    )
+    if config.report_path is not None:
+        config.report_path.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    if error is not None:
+        raise error
+    return report
 
 
 def run_process(args: argparse.Namespace) -> int:
     """Run the link until SIGINT/SIGTERM; 0 on a clean stop."""
+    install_termination_handlers()
     config = config_from_args(args)
-    run(config, zenoh_config_from_args(args))
+    with open_session(zenoh_config_from_args(args)) as session:
+        serve(session, Keys(args.prefix), config)
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m teleop_link``: the same as ``teleop link``."""
+    from teleop.cli import main as teleop_main
+
+    return teleop_main(["link", *(sys.argv[1:] if argv is None else argv)])
 
 
 # -- the control clients ---------------------------------------------------------------------------

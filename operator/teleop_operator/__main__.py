@@ -2,7 +2,7 @@
 
 import sys
 
-from teleop.cli import main
+from teleop_operator.main import main
 
 if __name__ == "__main__":
-    sys.exit(main(["operator", *sys.argv[1:]]))
+    sys.exit(main())

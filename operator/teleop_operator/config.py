@@ -1,43 +1,44 @@
-"""The operator's configuration, built from command-line flags at the process edge."""
+"""The operator process's settings, built from the flags at the process edge."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from teleop.errors import ConfigError
+from teleop.clock import ClockMode
 from teleop.experiment.scenario import Scenario
-
-CLOCKS = ("realtime", "lockstep")
+from teleop.settings.flags import flag
 
 
 @dataclass(frozen=True)
-class OperatorConfig:
-    """What the operator runs and how.
+class OperatorProcessConfig:
+    """What the operator process runs and where it writes.
 
     Attributes:
-        scenario: The controller settings, the reference and the run length (the same
-            flags as ``teleop experiment``; the true delay is the link's business).
-        clock: "realtime" (the operator's own monotonic clock, t = 0 at the first state) or
-            "lockstep" (t = the received state's ``t_s``, the plant's simulated time).
-        trace_path: Where to write the run's ``timeseries.csv`` at exit, if anywhere.
+        scenario: The controller settings, the reference and the run length (the same flags
+            as ``teleop experiment``; the link's flags are accepted and ignored: the true delay
+            is the link's business).
+        clock: realtime or lockstep.
         state_timeout_s: Exit with an error if no state arrives for this long, in [s].
-        go_to_start_s: In realtime, if the first measured pose is more than 0.01 rad from the
-            reference's start, a C5 segment of this length is prepended to get there, in [s].
+        go_to_start_s: Realtime: duration of the move to the reference's start, in [s].
+        trace_path: Where to write the run's ``timeseries.csv`` at exit, if anywhere.
+        stats_path: Where to write the tick statistics (JSON) at exit, if anywhere.
     """
 
-    scenario: Scenario
-    clock: str = "realtime"
-    trace_path: Path | None = None
-    state_timeout_s: float = 10.0
-    go_to_start_s: float = 3.0
-
-    def __post_init__(self) -> None:
-        if self.clock not in CLOCKS:
-            raise ConfigError("--clock", self.clock, f"must be one of {CLOCKS}")
-        if not (np.isfinite(self.state_timeout_s) and self.state_timeout_s > 0):
-            raise ConfigError("--state-timeout", self.state_timeout_s, "must be > 0")
-        if not (np.isfinite(self.go_to_start_s) and self.go_to_start_s > 0):
-            raise ConfigError("--go-to-start", self.go_to_start_s, "must be > 0")
+    scenario: Scenario = field(default_factory=Scenario)
+    clock: ClockMode = flag(ClockMode.REALTIME, help="realtime or lockstep")
+    state_timeout_s: float = flag(
+        10.0, name="--state-timeout", help="exit with an error after this long without a state [s]"
+    )
+    go_to_start_s: float = flag(
+        3.0,
+        name="--go-to-start",
+        help="duration of the move to the reference's start when the arm is elsewhere "
+        "(realtime) [s]",
+    )
+    trace_path: Path | None = flag(
+        None, name="--trace", metavar="FILE", help="write the run's timeseries.csv here at exit"
+    )
+    stats_path: Path | None = flag(
+        None, name="--stats", metavar="FILE", help="write tick statistics (JSON) here at exit"
+    )

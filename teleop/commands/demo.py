@@ -5,31 +5,35 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
-from teleop.commands.experiment import add_scenario_flags, scenario_argv, scenarios_from_args
+from teleop.clock import ClockMode
+from teleop.commands.scenario_flags import add_scenario_flags, scenarios_from_args
 from teleop.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``teleop demo``."""
+    from teleop.demo.plan import DEFAULT_BASE_PORT
+
     p = sub.add_parser(
         "demo",
         help="run plant, link, operator and viewer as separate processes over Zenoh",
         description="Starts `teleop plant`, `teleop link`, `teleop viewer` and `teleop operator` "
         "as OS processes over Zenoh on loopback (peer mode, fixed endpoints, no multicast), "
         "runs the scenario (default: paper-under in realtime), writes the recording, the "
-        "time series and metrics.json under --out, and stops every process.",
+        "time series and metrics.json under --out, and stops every process. Every flag of "
+        "`teleop experiment` works here; with --clock lockstep the result is teleop "
+        "experiment's, bit for bit.",
     )
     add_scenario_flags(p)
-    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument("--clock", choices=[c.value for c in ClockMode], default="realtime",
+                   help="realtime (default) or lockstep")  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("recordings"), help="output folder")
     p.add_argument("--name", help="run folder name (default: <preset>-<clock>)")
-    p.add_argument("--base-port", type=int, default=7447, help="first of 4 TCP ports")
+    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
+                   help=f"first of 4 TCP ports (default {DEFAULT_BASE_PORT})")  # fmt: skip
     p.add_argument("--prefix", default="teleop/baxter", help="key-expression prefix")
-    p.add_argument("--max-gap", type=float, default=0.2, help="plant watchdog gap [s]")
-    p.add_argument("--max-age", type=float, default=2.0, help="plant stale age [s]")
     p.add_argument("--serve", action="store_true", help="also serve a web viewer (headless)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--print-compose", action="store_true",
@@ -40,20 +44,20 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Plan, run, collect, summarize."""
-    from teleop import orchestrate
-
     if args.print_compose:
         print(compose_text(), end="")
         return 0
+    from teleop.commands.experiment import summary_line
+    from teleop.demo import plan, run
+    from teleop.experiment.metrics import scenario_metrics
+    from teleop.experiment.reference import reference_for, run_duration_s
+    from teleop.experiment.waypoints import check_feasible
+    from teleop.loop.recorder import join_truth, truth_from_report
+    from teleop.robot import load_arm
+    from teleop.trace import RunTrace
     from teleop.transport.signals import install_termination_handlers
 
     install_termination_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
-    from teleop.experiment.metrics import scenario_metrics
-    from teleop.experiment.reference import reference_for, run_duration_s
-    from teleop.experiment.trace import RunTrace
-    from teleop.experiment.waypoints import check_feasible
-    from teleop.robot import load_arm
-
     scenarios = scenarios_from_args(args)
     if len(scenarios) != 1:
         raise ConfigError("preset", args.preset, "the demo runs one scenario (not paper-fixed)")
@@ -62,39 +66,42 @@ def main(args: argparse.Namespace) -> int:
     traj = reference_for(s)
     check_feasible(arm, traj)
     duration = run_duration_s(s, traj)
-    settings = orchestrate.DemoSettings(
-        name=args.name or f"{args.preset or 'custom'}-{args.clock}",
+    clock = ClockMode(args.clock)
+    settings = plan.DemoSettings(
+        name=args.name or f"{args.preset or 'custom'}-{clock.value}",
         out_dir=args.out,
-        clock=args.clock,
-        scenario_args=scenario_argv(args),
-        delay_s=s.delay_s,
-        rate_hz=s.controller.rate_hz,
+        clock=clock,
+        scenario=s,
         duration_s=duration,
-        link_settings=s.link_settings,
         base_port=args.base_port,
         prefix=args.prefix,
         viewer_args=("--serve",) if args.serve else (),
-        max_gap_s=args.max_gap,
-        max_age_s=args.max_age,
     )
-    print(f"demo: {settings.clock} {settings.name}, {duration:.2f} s of scenario; logs in "
-          f"{settings.run_dir / 'logs'}", file=sys.stderr)  # fmt: skip
-    reports = orchestrate.run(settings)
     run_dir = settings.run_dir
-    trace = RunTrace.read_csv(run_dir / "timeseries.csv")
-    d_eff = effective_delay_s(reports["link"])
-    d_true = s.delay_s if args.clock == "lockstep" or d_eff is None else d_eff
-    trace = replace(trace, delay_true_s=trace.delay_true_s * 0 + d_true)
-    metrics = scenario_metrics(
-        trace, s, arm.effort_limit_Nm, float(reports["elapsed_s"]), delay_true_s=d_true
+    print(f"demo: {clock.value} {settings.name}, {duration:.2f} s of scenario; logs in "
+          f"{run_dir / 'logs'}", file=sys.stderr)  # fmt: skip
+    reports = run.run(settings)
+    op, link = reports["operator"], reports["link"]
+    trace = join_truth(
+        RunTrace.read_csv(run_dir / "operator_timeseries.csv"),
+        op["command_seq"],
+        op["state_seq"],
+        truth_from_report(link, "command"),
+        truth_from_report(link, "state"),
     )
+    trace.write_csv(run_dir / "timeseries.csv")
+    stopped = str(reports["plant"].get("exit_reason", "")).startswith("diverged")
+    metrics = scenario_metrics(
+        trace, s, arm.effort_limit_Nm, float(reports["elapsed_s"]), stopped_early=stopped
+    )
+    measured = link.get("channels", {}).get("command", {}).get("mean_realized_delay_s")
     metrics.update(
-        clock=args.clock,
-        delay_configured_s=s.delay_s,
-        delay_effective_s=d_eff,
-        operator=reports["operator"],
+        clock=clock.value,
+        delay_realized_mean_s=measured,
+        operator={k: v for k, v in op.items() if k not in ("command_seq", "state_seq")},
         plant=reports["plant"],
-        link=reports["link"],
+        link={k: v for k, v in link.items() if k != "channels"}
+        | {"channels": _without_truth(link.get("channels", {}))},
     )
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if not args.no_figures:
@@ -102,32 +109,20 @@ def main(args: argparse.Namespace) -> int:
 
         write_run_figures(trace, run_dir, effort_limit_Nm=arm.effort_limit_Nm,
                           title=f"{settings.name}: multi-process demo")  # fmt: skip
-    from teleop.commands.experiment import summary_line
-
     print(summary_line(settings.name, metrics))
-    op = reports["operator"]
-    if op:
-        p50, p99 = op.get("compute_time_p50_ms", 0.0), op.get("compute_time_p99_ms", 0.0)
-        print(f"operator ticks {op.get('ticks')}, compute p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
-              f"deadline misses {op.get('deadline_misses')}")  # fmt: skip
+    p50, p99 = op.get("compute_time_p50_ms") or 0.0, op.get("compute_time_p99_ms") or 0.0
+    print(f"operator ticks {op.get('ticks')}, compute p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
+          f"deadline misses {op.get('deadline_misses')}")  # fmt: skip
     print(f"recording: {run_dir / 'recording.rrd'}  (open with: rerun {run_dir / 'recording.rrd'})")
     return 0
 
 
+def _without_truth(channels: dict) -> dict:
+    return {name: {k: v for k, v in ch.items() if k != "truth"} for name, ch in channels.items()}
+
+
 def compose_text() -> str:
     """docker-compose.yml's text: JSON, which is valid YAML, so the test needs no YAML parser."""
-    from teleop.orchestrate import compose_document
+    from teleop.demo.plan import compose_document
 
     return json.dumps(compose_document(), indent=2) + "\n"
-
-
-def effective_delay_s(link_report: dict) -> float | None:
-    """The link-reported mean realized delay of delivered commands, if the report has it."""
-    for path in (("command", "mean_realized_delay_s"), ("channels", "command",
-                 "mean_realized_delay_s"), ("command", "realized_delay_mean_s")):  # fmt: skip
-        node: object = link_report
-        for key in path:
-            node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, int | float):
-            return float(node)
-    return None

@@ -15,6 +15,7 @@ and D̂); the math lives in the pure functions it calls. No I/O, no clock: time 
 
 from __future__ import annotations
 
+import enum
 from bisect import bisect_left
 from dataclasses import dataclass, field
 
@@ -31,7 +32,23 @@ from teleop.control.history import HeldInputHistory
 from teleop.control.predictor import predict
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
+from teleop.settings.flags import flag
 from teleop.trajectory import JointTrajectory
+
+DEFAULT_RATE_HZ = 100.0
+"""The command rate of the paper's experiments, in [Hz]: the controller's, the plant's state rate
+and the lockstep tick rate all default to it."""
+
+
+class ControllerMode(enum.StrEnum):
+    """What the operator-side controller does with the delay."""
+
+    ADAPTIVE = "adaptive"
+    """Predict D̂ ahead and adapt D̂ by (33): the paper's controller."""
+    FIXED = "fixed"
+    """Predict D̂0 ahead; D̂ never changes (the paper's non-adaptive baseline, Figs. 2-3)."""
+    NONE = "none"
+    """No prediction: κ acts on the measured state (the uncompensated baseline)."""
 
 
 @dataclass(frozen=True)
@@ -43,18 +60,23 @@ class ControllerConfig:
         k1: Gain k1 of (92), in [1/s].
         k2: Gain k2 of (92), in [1/s].
         initial_estimate_s: D̂(0), in [s]; must lie in [d_min_s, d_max_s].
-        adapt: Whether D̂ adapts by (33); if not, D̂ stays at ``initial_estimate_s``.
-        use_predictor: If false, κ acts on the current state (no prediction, no adaptation).
+        mode: adaptive (the paper's), fixed (D̂ stays at ``initial_estimate_s``) or none (κ on
+            the measured state: no prediction, no adaptation).
         predictor_max_step_s: Longest RK4 step of the predictor, in [s].
         estimator: Parameters of the delay update law.
     """
 
-    rate_hz: float = 100.0
-    k1: float = 5.0
-    k2: float = 5.0
-    initial_estimate_s: float = 0.0
-    adapt: bool = True
-    use_predictor: bool = True
+    rate_hz: float = flag(DEFAULT_RATE_HZ, name="--rate", help="command rate [Hz]")
+    k1: float = flag(5.0, help="gain k1 of (92) [1/s]")
+    k2: float = flag(5.0, help="gain k2 of (92) [1/s]")
+    initial_estimate_s: float = flag(
+        0.0, name="--initial-estimate", help="initial delay estimate D̂0 (also the lead-in) [s]"
+    )
+    mode: ControllerMode = flag(
+        ControllerMode.ADAPTIVE,
+        name="--controller",
+        help="adaptive (the paper's), fixed (D̂ stays D̂0) or none (no prediction)",
+    )
     predictor_max_step_s: float = 0.01
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
@@ -65,6 +87,11 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be finite and > 0")
+        try:
+            object.__setattr__(self, "mode", ControllerMode(self.mode))
+        except ValueError:
+            modes = ", ".join(m.value for m in ControllerMode)
+            raise ConfigError("mode", self.mode, f"must be one of {modes}") from None
         est = self.estimator
         if not (est.d_min_s <= self.initial_estimate_s <= est.d_max_s):
             raise ConfigError(
@@ -79,6 +106,16 @@ class ControllerConfig:
     def period_s(self) -> float:
         """The command period 1 / rate, in [s]."""
         return 1.0 / self.rate_hz
+
+    @property
+    def predicts(self) -> bool:
+        """Whether κ acts on a prediction D̂ ahead (adaptive and fixed)."""
+        return self.mode is not ControllerMode.NONE
+
+    @property
+    def adapts(self) -> bool:
+        """Whether D̂ adapts by (33)."""
+        return self.mode is ControllerMode.ADAPTIVE
 
 
 @dataclass(frozen=True)
@@ -174,10 +211,10 @@ class DelayAdaptiveController:
             raise ValueError(f"tick time {t_s} does not follow {self._last_t}")
         self._remember_state(t_s, x)
         err = 0.0
-        if cfg.use_predictor and cfg.adapt:
+        if cfg.adapts:
             err = self._adapt(t_s, x)
         self._last_t = t_s
-        horizon = self.delay_estimate_s if cfg.use_predictor else 0.0
+        horizon = self.delay_estimate_s if cfg.predicts else 0.0
         x_pred = predict(self.arm, x, t_s, horizon, self.history, cfg.predictor_max_step_s)
         q_r, qd_r, qdd_r = self.trajectory.sample(t_s + horizon)
         tau = kappa(self.arm, x_pred, q_r, qd_r, qdd_r, cfg.k1, cfg.k2)

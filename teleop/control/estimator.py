@@ -30,6 +30,7 @@ from teleop.control.history import HeldInputHistory, Segment
 from teleop.control.integrate import integrate_held, rk4_step, substeps
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
+from teleop.settings.flags import flag
 
 GradientMode = Literal["identity", "finite-difference", "exact"]
 GRADIENT_MODES: tuple[str, ...] = ("identity", "finite-difference", "exact")
@@ -49,11 +50,11 @@ class EstimatorConfig:
         max_step_s: Longest RK4 step of the replay, in [s].
     """
 
-    gamma: float = 40.0
-    beta_s: float = 0.1
-    d_min_s: float = 0.0
-    d_max_s: float = 2.0
-    gradient: str = "identity"
+    gamma: float = flag(40.0, help="adaptation rate γ of (33) [1/s]")
+    beta_s: float = flag(0.1, name="--beta", help="replay length β of (21) [s]")
+    d_min_s: float = flag(0.0, name="--d-min", help="projection lower bound D_min [s]")
+    d_max_s: float = flag(2.0, name="--d-max", help="projection upper bound D_max [s]")
+    gradient: str = flag("identity", choices=GRADIENT_MODES, help="how ∂X_P/∂D̂ is computed")
     fd_step_s: float | None = None
     max_step_s: float = 0.01
 

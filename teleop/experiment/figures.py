@@ -26,8 +26,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from teleop.errors import ConfigError
-from teleop.experiment.trace import RunTrace
 from teleop.robot.arm import ARM_JOINTS
+from teleop.trace import RunTrace
 
 GRID_FIGSIZE_IN = (10.0, 8.0)  # per-joint grids: 7 panels of about 5 × 2 in each
 DELAY_FIGSIZE_IN = (8.0, 4.0)  # the single delay panel

@@ -10,7 +10,9 @@ Definitions (the README repeats them):
   actuator's saturation), 7 values.
 - ``saturated_fraction``: fraction of ticks at which some joint's commanded torque reached or
   exceeded its effort limit.
-- ``diverged``: the state became non-finite, or |q − q_R| exceeded the scenario's
+- ``delay_true_s``: the true delay at the last tick (the trace's ``delay_true_s``, which the
+  link reports: command-path d(t) plus the state path's).
+- ``diverged``: the plant stopped on a non-finite state, or |q − q_R| exceeded the scenario's
   ``divergence_threshold_rad`` (default 1.0 rad) on some joint at some tick.
 """
 
@@ -20,8 +22,9 @@ from typing import Any
 
 import numpy as np
 
+from teleop.control.controller import ControllerMode
 from teleop.experiment.scenario import Scenario
-from teleop.experiment.trace import RunTrace
+from teleop.trace import RunTrace
 
 SETTLE_TOLERANCE_S = 0.01
 
@@ -38,15 +41,14 @@ def settle_time(t_s: np.ndarray, estimate_s: np.ndarray, truth_s: np.ndarray) ->
 def compute_metrics(
     trace: RunTrace,
     *,
-    delay_true_s: float,
     delay_initial_s: float,
-    adaptive: bool,
+    mode: ControllerMode,
     effort_limit_Nm: np.ndarray,
     divergence_threshold_rad: float,
     wall_time_s: float,
     rate_hz: float,
     gradient: str,
-    predictor: bool = True,
+    stopped_early: bool = False,
 ) -> dict[str, Any]:
     """The metrics of one run, as a JSON-ready dict (keys as listed in the module docstring)."""
     t = trace.t_s
@@ -57,12 +59,15 @@ def compute_metrics(
     cmd = trace.tau_cmd[:n]
     sat = np.any(np.abs(cmd) >= effort_limit_Nm - 1e-9, axis=1) | ~np.all(np.isfinite(cmd), axis=1)
     max_err = float(np.max(err)) if n else float("nan")
-    diverged = bool(n < len(t) or not (max_err <= divergence_threshold_rad))
+    diverged = bool(stopped_early or n < len(t) or not (max_err <= divergence_threshold_rad))
+    truth = trace.delay_true_s[:n][np.isfinite(trace.delay_true_s[:n])]
+    mode = ControllerMode(mode)
     return {
-        "delay_true_s": float(delay_true_s),
+        "delay_true_s": float(truth[-1]) if truth.size else None,
         "delay_initial_s": float(delay_initial_s),
-        "adaptive": bool(adaptive),
-        "predictor": bool(predictor),
+        "controller": mode.value,
+        "adaptive": mode is ControllerMode.ADAPTIVE,
+        "predictor": mode is not ControllerMode.NONE,
         "delay_final_s": float(trace.delay_estimate_s[n - 1]) if n else None,
         "delay_settle_time_s": settle_time(
             t[:n], trace.delay_estimate_s[:n], trace.delay_true_s[:n]
@@ -84,21 +89,19 @@ def scenario_metrics(
     scenario: Scenario,
     effort_limit_Nm: np.ndarray,
     wall_time_s: float,
-    delay_true_s: float | None = None,
+    stopped_early: bool = False,
 ) -> dict[str, Any]:
     """:func:`compute_metrics` with the settings taken from the scenario that produced ``trace``.
 
     Args:
-        delay_true_s: The true delay to score against; default the scenario's ``delay_s``
-            (a realtime demo passes the link's measured mean delay).
+        stopped_early: The plant ended the run before its duration (a non-finite state).
     """
     c = scenario.controller
     return compute_metrics(
         trace,
-        delay_true_s=scenario.delay_s if delay_true_s is None else delay_true_s,
         delay_initial_s=c.initial_estimate_s,
-        adaptive=c.adapt and c.use_predictor,
-        predictor=c.use_predictor,
+        mode=c.mode,
+        stopped_early=stopped_early,
         effort_limit_Nm=effort_limit_Nm,
         divergence_threshold_rad=scenario.divergence_threshold_rad,
         wall_time_s=wall_time_s,

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from teleop.experiment.closed_loop import RunResult
+from teleop.experiment.in_process import RunResult
 from teleop.robot.arm import ArmModel
 
 
@@ -29,7 +29,7 @@ def write_run(
     result.trace.write_csv(p)
     written.append(p)
     if recording:
-        from teleop.viz.recording import write_run_recording
+        from teleop.recording.streams import write_run_recording
 
         p = out_dir / "recording.rrd"
         write_run_recording(
@@ -51,10 +51,8 @@ def write_run(
 
 def _title(result: RunResult) -> str:
     c = result.scenario.controller
-    mode = "adaptive" if (c.adapt and c.use_predictor) else "fixed D̂"
-    if not c.use_predictor:
-        mode = "no predictor"
+    mode = {"adaptive": "adaptive", "fixed": "fixed D̂", "none": "no predictor"}[c.mode.value]
     return (
-        f"{result.scenario.name}: D = {result.scenario.delay_s:g} s, "
+        f"{result.scenario.name}: D = {result.scenario.nominal_delay_s:g} s, "
         f"D̂0 = {c.initial_estimate_s:g} s, {mode}, {c.rate_hz:g} Hz"
     )

@@ -35,8 +35,3 @@ def reference_for(scenario: Scenario) -> JointTrajectory:
 def run_duration_s(scenario: Scenario, trajectory: JointTrajectory) -> float:
     """How long a run lasts: ``--duration`` if given, else the trajectory's lead-in + motion."""
     return scenario.duration_s if scenario.duration_s is not None else trajectory.duration_s
-
-
-def tick_count(duration_s: float, rate_hz: float) -> int:
-    """Ticks k = 0 .. n−1 at t_k = k / rate that a run of ``duration_s`` takes (both ends)."""
-    return int(round(duration_s * rate_hz)) + 1

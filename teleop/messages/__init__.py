@@ -30,6 +30,7 @@ from teleop.messages.schema import (
     Message,
     PlantControl,
     PlantStatus,
+    StateBatch,
     TorqueCommand,
 )
 
@@ -54,6 +55,7 @@ __all__ = [
     "Message",
     "PlantControl",
     "PlantStatus",
+    "StateBatch",
     "TorqueCommand",
     "decode",
     "encode",

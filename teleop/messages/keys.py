@@ -4,8 +4,10 @@ With the default prefix ``teleop/baxter`` (property: key expression, what it car
 
     state_raw             teleop/baxter/state/raw             JointState, as the plant puts it
     state                 teleop/baxter/state                 JointState, after the link
+    state_lockstep        teleop/baxter/state/lockstep        StateBatch, lockstep only
     command_raw           teleop/baxter/cmd/raw               TorqueCommand, as the operator puts it
     command               teleop/baxter/cmd                   TorqueCommand, the plant subscribes
+    command_lockstep      teleop/baxter/cmd/lockstep          CommandBatch, lockstep only
     controller_telemetry  teleop/baxter/telemetry/controller  ControllerTelemetry
     link_telemetry        teleop/baxter/telemetry/link        LinkTelemetry
     plant_status          teleop/baxter/status/plant          PlantStatus
@@ -64,6 +66,11 @@ class Keys:
     def state(self) -> str:
         """JointState after the link's state path (the operator subscribes)."""
         return self._key("state")
+
+    @property
+    def state_lockstep(self) -> str:
+        """StateBatch, one per plant tick, in lockstep mode (the operator subscribes)."""
+        return self._key("state/lockstep")
 
     @property
     def command_raw(self) -> str:

@@ -177,7 +177,8 @@ class LinkTelemetry(Message):
         channel: ``"command"`` or ``"state"``: the path the message took.
         msg_seq: ``seq`` of the carried message, >= 0.
         fate: ``"delivered"``, ``"dropped"`` or ``"duplicate"`` (an extra copy).
-        configured_delay_s: The delay the impairment model chose, finite, >= 0, in [s].
+        chosen_delay_s: The delay the impairment model chose (base delay plus jitter, never
+            negative), finite, >= 0, in [s].
         realized_delay_s: Forwarding time minus receive time, finite, >= 0, in [s]; ``None``
             (msgpack nil) exactly when ``fate == "dropped"``. NaN is never accepted.
     """
@@ -187,7 +188,7 @@ class LinkTelemetry(Message):
     channel: Literal["command", "state"]
     msg_seq: int
     fate: Literal["delivered", "dropped", "duplicate"]
-    configured_delay_s: float
+    chosen_delay_s: float
     realized_delay_s: float | None
 
     def __post_init__(self) -> None:
@@ -195,7 +196,7 @@ class LinkTelemetry(Message):
         _put(self, "channel", f.choice("channel", self.channel, CHANNELS))
         _put(self, "msg_seq", f.seq("msg_seq", self.msg_seq))
         _put(self, "fate", f.choice("fate", self.fate, FATES))
-        _put(self, "configured_delay_s", f.nonneg("configured_delay_s", self.configured_delay_s))
+        _put(self, "chosen_delay_s", f.nonneg("chosen_delay_s", self.chosen_delay_s))
         if self.fate == "dropped":
             if self.realized_delay_s is not None:
                 raise f.fail("realized_delay_s", self.realized_delay_s, "must be None if dropped")
@@ -344,6 +345,34 @@ class CommandBatch(Message):
         _put(self, "commands", tuple(self.commands))
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
+class StateBatch(Message):
+    """Lockstep only: the states the link releases by the start of one tick (link -> operator).
+
+    For the tick that starts at ``t_s`` the link sends exactly one batch, holding every JointState
+    whose release time on the state path is at or before ``t_s`` and that was not in an earlier
+    batch, in release order. ``seq`` is the tick index. The batch is the operator's tick signal:
+    it ticks at ``t_s`` on the newest state it holds, even when the batch is empty (a delayed or
+    lost state). Before the first state reaches it the operator does not answer.
+
+    Attributes:
+        states: The raw JointState payloads, at most 1024, each <= 4096 bytes.
+    """
+
+    TYPE: ClassVar[str] = "state_batch"
+
+    states: tuple[bytes, ...]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.states, list | tuple) or len(self.states) > MAX_BATCH:
+            raise f.fail("states", self.states, f"must be a list of <= {MAX_BATCH} payloads")
+        for i, c in enumerate(self.states):
+            if not isinstance(c, bytes) or len(c) > 4096:
+                raise f.fail(f"states[{i}]", c, "must be bytes of <= 4096")
+        _put(self, "states", tuple(self.states))
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState,
     TorqueCommand,
@@ -353,5 +382,6 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     PlantControl,
     PlantStatus,
     CommandBatch,
+    StateBatch,
 )
 """Every message type of schema version 1."""

@@ -1,1 +1,2 @@
-"""The simulated plant and the exact transport delay, in simulated time."""
+"""The simulated plant: its dynamics (dynamics.py), its command gate (gate.py), and the two as one
+component (plant.py)."""

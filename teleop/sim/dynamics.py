@@ -1,7 +1,7 @@
 """The simulated Baxter right arm: RK4 physics with torque saturation and joint-limit stops.
 
 The plant integrates f0, eq. (3), with the URDF damping, at a fixed physics rate
-(:class:`teleop.sim.core.PlantCore` does the stepping, splitting steps at arrival instants).
+(:class:`teleop.sim.plant.Plant` does the stepping, splitting steps at arrival instants).
 
 Applied torque: each command is clamped to the effort limits. Joint position limits are enforced
 physically by stiff damped springs beyond each limit (a "hard stop" model): past a limit the
@@ -16,6 +16,7 @@ import numpy as np
 
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
+from teleop.settings.flags import flag
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,7 @@ class PlantConfig:
         limit_damping_Nms_per_rad: Damping b of the joint-limit stops, in [N·m·s/rad].
     """
 
-    physics_rate_hz: float = 1000.0
+    physics_rate_hz: float = flag(1000.0, name="--physics-rate", help="RK4 physics rate [Hz]")
     limit_stiffness_Nm_per_rad: float = 500.0
     limit_damping_Nms_per_rad: float = 10.0
 

@@ -8,7 +8,7 @@ Every payload gets exactly one fate and a counter:
 ones that needed clamping.
 
 Modes:
-    INIT    holding the arm (see :mod:`teleop.sim.core`) until the first valid command;
+    INIT    holding the arm (see :mod:`teleop.sim.plant`) until the first valid command;
     ACTIVE  applying commands;
     HOLD    latched by the watchdog (no valid command for ``max_gap_s`` once commands started)
             or by request; holds the pose latched at that instant. Only an explicit re-arm
@@ -27,6 +27,7 @@ import numpy as np
 
 from teleop.errors import ConfigError, DecodeError
 from teleop.messages import TorqueCommand, decode
+from teleop.settings.flags import flag
 
 Fate = Literal["applied", "clamped", "stale", "out_of_order", "invalid", "held"]
 COUNTERS: tuple[str, ...] = ("received", "applied", "stale", "out_of_order", "invalid", "held",
@@ -48,8 +49,12 @@ class GateConfig:
             clocks).
     """
 
-    max_age_s: float = 2.0
-    max_gap_s: float = 0.2
+    max_age_s: float = flag(
+        2.0, name="--max-age", help="drop commands older than this; must exceed the link delay [s]"
+    )
+    max_gap_s: float = flag(
+        0.2, name="--max-gap", help="watchdog: HOLD after this long without a valid command [s]"
+    )
     stamp: str = "t_s"
 
     def __post_init__(self) -> None:

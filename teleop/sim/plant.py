@@ -1,7 +1,7 @@
 """The plant as one component: physics, the command gate and the holding controller.
 
 Used unchanged by the in-process experiment and by the plant-server process; only who calls
-:meth:`PlantCore.run_until` (a simulated loop, a lockstep tick, a realtime 1-kHz loop) differs.
+:meth:`Plant.run_until` (a simulated loop, a lockstep tick, a realtime 1-kHz loop) differs.
 
 Holding (INIT and HOLD): τ = G(q_l) + K_p (q_l − q) − K_d q̇, clamped to the effort limits, with
 q_l the latched pose (the initial pose in INIT, the pose at the instant of latching in HOLD),
@@ -19,8 +19,8 @@ from teleop.control.history import BREAKPOINT_TOL_S
 from teleop.control.integrate import rk4_step
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
+from teleop.sim.dynamics import PlantConfig, PlantDynamics
 from teleop.sim.gate import CommandGate, Fate, GateConfig
-from teleop.sim.plant import PlantConfig, PlantDynamics
 
 #: Holding gains: stiff enough to stop the arm within a few centiradians from tracking speeds,
 #: critically damped for the URDF inertias at the default poses.
@@ -63,7 +63,7 @@ class Arrival:
     now_s: float
 
 
-class PlantCore:
+class Plant:
     """The simulated arm behind its gate.
 
     Args:

@@ -1,22 +1,30 @@
-"""Opening Zenoh sessions the way every teleop process does.
+"""Zenoh the way every teleop process uses it: sessions, and the loops' Transport over them.
 
 Peer mode, fixed endpoints and multicast scouting off by default (deterministic on loopback);
 ``--config FILE`` loads a full Zenoh JSON5 config instead, and ``--cfg KEY:VALUE`` overrides single
-keys, as the zenoh-python examples do. See api_notes.md §1 for the pitfalls handled here.
+keys, as the zenoh-python examples do (docs/transport.md has the pitfalls handled here).
+:class:`ZenohTransport` is the :class:`~teleop.transport.base.Transport` the processes hand their
+loops.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
-import threading
-from collections.abc import Sequence
+import queue
+import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import zenoh
 
+from teleop.clock import Clock
 from teleop.errors import ConfigError, TeleopError
+from teleop.messages import ENCODING
+from teleop.transport.base import Sample
 
 #: Environment variables a container (docker-compose.yml) uses to pass endpoints.
 ENV_CONNECT = "TELEOP_ZENOH_CONNECT"
@@ -131,40 +139,26 @@ def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
 
 
 def open_session(config: ZenohConfig) -> zenoh.Session:
-    """Open a session; use it as a context manager so that it always closes.
+    """Open a session; use it as a context manager (``with``) so that it always closes.
 
-    Closing matters: a process with a callback subscriber never exits otherwise
-    (api_notes.md §1.9); the session is also registered to close before the interpreter joins
-    its threads, so that even an unexpected exit does not hang.
+    Closing matters: a process with a callback subscriber never exits otherwise (its callback
+    thread keeps the interpreter alive; docs/transport.md), which is why every process opens its
+    session in a ``with`` block of its ``main()``.
 
     Raises:
-        TeleopError: if Zenoh refuses the configuration or cannot open.
+        TeleopError: if Zenoh refuses the configuration or cannot open (one line).
     """
     try:
-        session = zenoh.open(config.to_zenoh())
+        return zenoh.open(config.to_zenoh())
     except zenoh.ZError as exc:
-        raise TeleopError(f"cannot open zenoh session: {exc}") from None
-    # threading._register_atexit runs before non-daemon threads are joined (api_notes §1.9).
-    register = getattr(threading, "_register_atexit", None)
-    if register is not None:
-        register(_close_quietly, session)
-    return session
-
-
-def _close_quietly(session: zenoh.Session) -> None:
-    try:
-        if not session.is_closed():
-            session.close()
-    except Exception:  # noqa: BLE001 - closing at exit must never raise
-        pass
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise TeleopError(f"cannot open zenoh session: {first}") from None
 
 
 def wait_for_liveliness(
     session: zenoh.Session, keys: Sequence[str], timeout_s: float, poll_s: float = 0.05
 ) -> None:
     """Block until a liveliness token exists for every key, or raise TeleopError on timeout."""
-    import time
-
     deadline = time.monotonic() + timeout_s
     missing = list(keys)
     while missing:
@@ -181,44 +175,145 @@ def wait_for_liveliness(
         time.sleep(poll_s)
 
 
-class QueueSubscriber:
-    """A subscriber whose samples wait in a ``queue.Queue`` for the process's own loop.
+class QueueInbox:
+    """Samples of several keys in one ``queue.Queue``, stamped on arrival with the clock.
 
-    The Zenoh callback only enqueues ``(payload bytes, key)``, so the loop can block with a
-    timeout (Zenoh's FIFO channels cannot) and stays single-threaded. The callback thread ends
-    when the session closes (open sessions with ``with``; api_notes.md §1.9).
-
-    Args:
-        session: An open session.
-        key: The key expression to subscribe to.
-        maxsize: Queue bound; when full the callback blocks, which back-pressures Zenoh
-            instead of dropping silently.
+    The Zenoh callbacks only enqueue, so the loop can block with a timeout (Zenoh's FIFO
+    channels cannot) and stays single-threaded. When the queue is full the callback blocks,
+    which back-pressures Zenoh instead of dropping silently.
     """
 
-    def __init__(self, session: zenoh.Session, key: str, maxsize: int = 4096) -> None:
-        import queue
+    def __init__(self, capacity: int) -> None:
+        self._queue: queue.Queue[Sample] = queue.Queue(capacity)
+        self.subscribers: list[zenoh.Subscriber] = []
 
-        self._queue: queue.Queue[tuple[bytes, str]] = queue.Queue(maxsize)
-        self._empty = queue.Empty
-        self._sub = session.declare_subscriber(key, self._on_sample)
+    def put(self, sample: Sample) -> None:
+        """Enqueue (from a Zenoh callback thread)."""
+        self._queue.put(sample)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._queue.put((sample.payload.to_bytes(), str(sample.key_expr)))
-
-    def get(self, timeout_s: float | None) -> tuple[bytes, str] | None:
-        """The next (payload, key), waiting up to ``timeout_s`` (None: forever); None on timeout."""
+    def get(self, timeout_s: float | None) -> Sample | None:
+        """The next sample, waiting up to ``timeout_s`` (None: forever); None on timeout."""
         try:
             return self._queue.get(timeout=timeout_s)
-        except self._empty:
+        except queue.Empty:
             return None
 
-    def get_nowait(self) -> tuple[bytes, str] | None:
-        """The next (payload, key) if one is queued, else None."""
+    def get_nowait(self) -> Sample | None:
+        """The next sample if one is queued, else None."""
         try:
             return self._queue.get_nowait()
-        except self._empty:
+        except queue.Empty:
             return None
 
-    def undeclare(self) -> None:
-        """Stop receiving."""
-        self._sub.undeclare()
+
+class Qos(NamedTuple):
+    """How one key is published."""
+
+    congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK
+    priority: zenoh.Priority = zenoh.Priority.DATA
+    express: bool = True
+
+
+#: Telemetry may be dropped under congestion rather than slow the control path.
+LOSSY = Qos(congestion_control=zenoh.CongestionControl.DROP, express=False)
+
+
+class ZenohTransport:
+    """The loops' :class:`~teleop.transport.base.Transport` over an open Zenoh session.
+
+    Args:
+        session: The open session (the caller's ``with`` block closes it).
+        clock: Stamps each received sample (``Sample.t_recv_s``).
+        qos: Key -> how to publish it; other keys get :class:`Qos` defaults (reliable, block).
+    """
+
+    def __init__(
+        self, session: zenoh.Session, clock: Clock, qos: Mapping[str, Qos] | None = None
+    ) -> None:
+        self.session = session
+        self.clock = clock
+        self.qos = dict(qos or {})
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keep: list[object] = []  # declared entities live as long as the transport
+
+    def publisher(self, key: str) -> zenoh.Publisher:
+        """The publisher of ``key``, declared on first use with its QoS."""
+        pub = self._publishers.get(key)
+        if pub is None:
+            q = self.qos.get(key, Qos())
+            pub = self.session.declare_publisher(
+                key,
+                encoding=ENCODING,
+                congestion_control=q.congestion_control,
+                priority=q.priority,
+                express=q.express,
+            )
+            self._publishers[key] = pub
+        return pub
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Put ``payload`` on ``key``."""
+        self.publisher(key).put(payload)
+
+    def subscribe(self, keys: Sequence[str], capacity: int = 4096) -> QueueInbox:
+        """One inbox for every sample of ``keys``, in arrival order."""
+        inbox = QueueInbox(capacity)
+        stamp = self.clock.now_s
+        for key in keys:
+
+            def on(sample: zenoh.Sample, key: str = key) -> None:
+                inbox.put(Sample(key, sample.payload.to_bytes(), stamp()))
+
+            inbox.subscribers.append(self.session.declare_subscriber(key, on))
+        return inbox
+
+    def queryable(self, key: str) -> ZenohQueries:
+        """A FIFO channel of requests on ``key``, drained by the loop."""
+        q = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
+        self._keep.append(q)
+        return ZenohQueries(q, key)
+
+    def subscriber_count(self, key: str) -> int:
+        """1 if a subscriber of ``key`` is known to this session's publisher, else 0."""
+        return int(bool(self.publisher(key).matching_status.matching))
+
+    def announce(self, key: str) -> None:
+        """Declare a liveliness token on ``key``."""
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+
+class ZenohQuery:
+    """One Zenoh query, answered once (which finalizes it for the caller)."""
+
+    def __init__(self, query: zenoh.Query, key: str) -> None:
+        self._query = query
+        self._key = key
+
+    @property
+    def payload(self) -> bytes | None:
+        """The request payload, or None for a bare get."""
+        p = self._query.payload
+        return None if p is None else p.to_bytes()
+
+    def reply(self, payload: bytes) -> None:
+        """Answer with a payload (a caller that already left is not an error)."""
+        with self._query, contextlib.suppress(zenoh.ZError):
+            self._query.reply(self._key, payload, encoding=ENCODING)
+
+    def reply_err(self, message: str) -> None:
+        """Answer with a one-line error."""
+        with self._query, contextlib.suppress(zenoh.ZError):
+            self._query.reply_err(message)
+
+
+class ZenohQueries:
+    """The requests waiting at one queryable."""
+
+    def __init__(self, queryable: zenoh.Queryable, key: str) -> None:
+        self._queryable = queryable
+        self._key = key
+
+    def try_recv(self) -> ZenohQuery | None:
+        """The next request, or None."""
+        q = self._queryable.try_recv()
+        return None if q is None else ZenohQuery(q, self._key)

@@ -1,0 +1,146 @@
+"""``teleop operator`` (also ``python -m teleop_operator``): the controller as a Zenoh process.
+
+Thin: parse the flags (the scenario's, as ``teleop experiment``), open the session with
+``with``, run the operator's loop (:mod:`teleop.loop.operator`) on it, and write the trace and
+the statistics whatever ends the run (its duration, SIGINT/SIGTERM, a timeout).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import fields, replace
+
+from teleop.clock import ClockMode, WallClock
+from teleop.commands.scenario_flags import add_scenario_flags, scenarios_from_args
+from teleop.errors import ConfigError, TeleopError
+from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
+from teleop.messages import Keys
+from teleop.settings.flags import add_flags, build
+from teleop.transport.signals import Terminated, install_termination_handlers
+from teleop.transport.zenoh_io import (
+    LOSSY,
+    Qos,
+    ZenohTransport,
+    add_zenoh_flags,
+    open_session,
+    zenoh_config_from_args,
+)
+from teleop_operator.config import OperatorProcessConfig
+
+DESCRIPTION = (
+    "Subscribes to <prefix>/state (realtime) or <prefix>/state/lockstep (lockstep), runs one "
+    "controller step per tick (in realtime on the newest state), publishes <prefix>/cmd/raw and "
+    "<prefix>/telemetry/controller. The scenario flags are those of `teleop experiment` (the "
+    "link flags are ignored: the link sets the true delay). Also: python -m teleop_operator."
+)
+
+
+def add_operator_flags(p: argparse.ArgumentParser) -> None:
+    """The scenario's flags and the process's own."""
+    add_scenario_flags(p)
+    add_flags(p, OperatorProcessConfig, exclude=("scenario",))
+
+
+def config_from_args(args: argparse.Namespace) -> OperatorProcessConfig:
+    """The process configuration the flags describe (one scenario).
+
+    Raises:
+        ConfigError: naming the flag that holds a bad value.
+    """
+    scenarios = scenarios_from_args(args)
+    if len(scenarios) != 1:
+        raise ConfigError("preset", args.preset, "the operator runs one scenario at a time")
+    own = [f.name for f in fields(OperatorProcessConfig) if f.name != "scenario"]
+    base = OperatorProcessConfig(scenario=scenarios[0])
+    built = build(OperatorProcessConfig, args, base)
+    return replace(base, **{name: getattr(built, name) for name in own})
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``teleop operator``."""
+    p = sub.add_parser(
+        "operator",
+        help="run the delay-adaptive controller, sending torques over Zenoh",
+        description=DESCRIPTION,
+    )
+    add_operator_flags(p)
+    add_zenoh_flags(p)
+    p.set_defaults(func=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Parse, build the config, open Zenoh, run the loop, write the trace and stats."""
+    from teleop.experiment.reference import reference_for
+    from teleop.experiment.waypoints import check_feasible
+    from teleop.robot import load_arm
+
+    install_termination_handlers()
+    config = config_from_args(args)
+    s = config.scenario
+    arm = load_arm()
+    trajectory = reference_for(s)
+    check_feasible(arm, trajectory)
+    keys = Keys(args.prefix)
+    lockstep = config.clock is ClockMode.LOCKSTEP
+    loop_config = OperatorLoopConfig(
+        controller=s.controller,
+        duration_s=s.duration_s,
+        clock=config.clock,
+        state_timeout_s=config.state_timeout_s,
+        go_to_start_s=config.go_to_start_s,
+    )
+    clock = WallClock()
+    end = "duration"
+    error: TeleopError | None = None
+    with open_session(zenoh_config_from_args(args)) as session:
+        qos = {
+            keys.command_raw: Qos(priority=_real_time()),
+            keys.controller_telemetry: LOSSY,
+        }
+        transport = ZenohTransport(session, clock, qos)
+        node = OperatorNode(arm, trajectory, loop_config, keys, transport, clock)
+        state_key = keys.state_lockstep if lockstep else keys.state
+        inbox = transport.subscribe([state_key, keys.plant_status])
+        transport.announce(keys.operator_alive)
+        try:
+            (run_lockstep if lockstep else run_realtime)(node, inbox)
+            end = node.end_reason or "duration"
+        except Terminated:
+            end = "SIGTERM"
+        except KeyboardInterrupt:
+            end = "SIGINT"
+        except TeleopError as exc:
+            error, end = exc, f"error: {exc}"
+    summary = {**node.report(), "end_reason": end}
+    if config.trace_path is not None and node.stats.ticks:
+        node.write_trace(config.trace_path)
+    if config.stats_path is not None:
+        config.stats_path.parent.mkdir(parents=True, exist_ok=True)
+        config.stats_path.write_text(json.dumps(summary, indent=2) + "\n")
+    short = {k: v for k, v in summary.items() if k not in ("command_seq", "state_seq")}
+    print(f"operator: {json.dumps(short)}", file=sys.stderr)
+    if error is not None:
+        raise error
+    return 0
+
+
+def _real_time():
+    import zenoh
+
+    return zenoh.Priority.REAL_TIME
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m teleop_operator``: the same flags and behaviour as ``teleop operator``."""
+    from teleop.cli import OneLineParser, run_reporting_errors
+
+    parser = OneLineParser(prog="python -m teleop_operator", description=DESCRIPTION)
+    add_operator_flags(parser)
+    add_zenoh_flags(parser)
+    args = parser.parse_args(argv)
+    return run_reporting_errors(parser.prog, run_command, args)
+
+
+__all__ = ["add_operator_flags", "config_from_args", "main", "register"]

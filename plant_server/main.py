@@ -1,0 +1,212 @@
+"""``teleop plant`` (also ``python -m plant_server``): the simulated Baxter arm as a Zenoh process.
+
+Thin: parse the flags into a :class:`~plant_server.config.PlantServerConfig`, open the Zenoh
+session with ``with``, run the plant's loop (:mod:`teleop.loop.plant`) on it, and on every exit
+(end of the duration, SIGINT, SIGTERM, a lockstep timeout) hold the arm, publish a final
+PlantStatus with mode STOPPED and write the report. What the process does is in
+:mod:`plant_server`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from plant_server.config import PEERS, PlantServerConfig, default_pose
+from teleop.clock import ClockMode, WallClock
+from teleop.errors import ConfigError, TeleopError
+from teleop.loop.plant import (
+    INBOX_CAPACITY,
+    PlantNode,
+    run_lockstep,
+    run_realtime,
+)
+from teleop.messages import Keys
+from teleop.robot.arm import ArmModel
+from teleop.settings.flags import add_flags, build
+from teleop.sim.plant import Plant
+from teleop.transport.signals import Terminated, install_termination_handlers
+from teleop.transport.zenoh_io import (
+    ZenohTransport,
+    add_zenoh_flags,
+    open_session,
+    wait_for_liveliness,
+    zenoh_config_from_args,
+)
+
+DESCRIPTION = (
+    "The simulated Baxter right arm (RK4 physics, command gate, watchdog, holding controller) "
+    "served over Zenoh. Subscribes to <prefix>/cmd (realtime) or <prefix>/cmd/lockstep "
+    "(lockstep); publishes JointState on <prefix>/state/raw and PlantStatus on "
+    "<prefix>/status/plant; answers PlantControl (rearm, hold, status) on <prefix>/plant/control; "
+    "liveliness token <prefix>/alive/plant. Modes: INIT holds the initial pose until the first "
+    "valid command; ACTIVE applies commands (zero-order hold, clamped to the effort limits); HOLD "
+    "(no valid command for --max-gap, or a hold request) holds the pose latched at that instant "
+    "with tau = G(q_l) + Kp (q_l - q) - Kd qd until a rearm query (-> INIT). Joint position "
+    "limits are stiff damped stops. SIGINT/SIGTERM or the end of --duration: hold, publish a final "
+    "PlantStatus (mode STOPPED), write --report, exit 0."
+)
+
+
+def add_plant_flags(p: argparse.ArgumentParser) -> None:
+    """The plant server's flags (the Zenoh flags are added separately)."""
+    add_flags(p, PlantServerConfig)
+    pose = p.add_mutually_exclusive_group()
+    pose.add_argument(
+        "--initial-pose",
+        metavar="Q0,...,Q6",
+        help="initial pose: 7 comma-separated joint angles s0..w2 [rad], within the joint limits "
+        "(default: the first waypoint of the default pick-and-place)",
+    )
+    pose.add_argument(
+        "--waypoints",
+        type=Path,
+        metavar="FILE",
+        help="start at waypoint 0 of this TOML/JSON waypoint file (as teleop experiment)",
+    )
+
+
+def config_from_args(args: argparse.Namespace, arm: ArmModel) -> PlantServerConfig:
+    """The PlantServerConfig the flags describe.
+
+    Raises:
+        ConfigError: naming the flag that holds a bad value (an initial pose outside the joint
+            limits, an unwritable report folder included).
+        TrajectoryError: the waypoint file does not load.
+    """
+    config = build(
+        PlantServerConfig, args, replace(PlantServerConfig(), initial_pose_rad=_pose(args, arm))
+    )
+    stamp = "t_s" if config.loop.clock is ClockMode.LOCKSTEP else "wall_s"
+    config = replace(config, gate=replace(config.gate, stamp=stamp))
+    if config.report_path is not None:  # fail now, not at the end
+        try:
+            config.report_path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            msg = f"cannot create its folder: {exc.strerror}"
+            raise ConfigError("--report", str(config.report_path), msg) from None
+    return config
+
+
+def _pose(args: argparse.Namespace, arm: ArmModel) -> tuple[float, ...]:
+    from teleop.experiment.waypoints import load_waypoints
+
+    if args.initial_pose is not None:
+        flag, text = "--initial-pose", args.initial_pose
+        try:
+            q = [float(v) for v in text.split(",")]
+        except ValueError:
+            raise ConfigError(flag, text, "must be 7 comma-separated numbers [rad]") from None
+        if len(q) != arm.nq:
+            raise ConfigError(flag, text, f"must be {arm.nq} comma-separated numbers, not {len(q)}")
+    elif args.waypoints is not None:
+        flag, q = "--waypoints", list(load_waypoints(args.waypoints).waypoints_rad[0])
+    else:
+        return default_pose()
+    lo, hi = arm.lower_limit_rad, arm.upper_limit_rad
+    for i, v in enumerate(q):
+        if not (lo[i] <= v <= hi[i]):  # also rejects NaN
+            raise ConfigError(
+                flag,
+                args.initial_pose or str(args.waypoints),
+                f"joint {arm.joint_names[i]}={v:g} is outside its limits "
+                f"[{lo[i]:.4f}, {hi[i]:.4f}] rad",
+            )
+    return tuple(float(v) for v in q)
+
+
+def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict[str, object]:
+    """Serve the plant on an open session until its duration ends, SIGINT or SIGTERM.
+
+    Returns:
+        The report (also written to ``config.report_path`` if set).
+
+    Raises:
+        TeleopError: the ``--wait-for`` peers or a lockstep batch did not come in time (after
+            stopping and writing the report).
+        OSError: the report cannot be written.
+    """
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    loop = config.loop
+    transport = ZenohTransport(session, WallClock())
+    clock = WallClock()
+    node = PlantNode(
+        Plant(arm, config.q0, config.physics, config.gate), loop, keys, transport, clock
+    )
+    cmd_key = keys.command_lockstep if loop.clock is ClockMode.LOCKSTEP else keys.command
+    inbox = transport.subscribe([cmd_key], INBOX_CAPACITY)
+    queries = transport.queryable(keys.plant_control)
+    transport.announce(keys.plant_alive)
+    error: TeleopError | None = None
+    try:
+        node.publish_status()
+        if config.wait_for:
+            peers = [getattr(keys, f"{name}_alive") for name in config.wait_for]
+            wait_for_liveliness(session, peers, loop.lockstep_timeout_s)
+        if loop.clock is ClockMode.LOCKSTEP:
+            run_lockstep(node, inbox, queries)
+        else:
+            clock.origin = time.monotonic()  # plant time 0 is now
+            run_realtime(node, inbox, queries)
+        reason = node.end_reason or "duration"
+    except Terminated:
+        reason = "SIGTERM"
+    except KeyboardInterrupt:
+        reason = "SIGINT"
+    except TeleopError as exc:
+        error, reason = exc, f"error: {exc}"
+    with contextlib.suppress(Exception):  # a closing network must not lose the report
+        node.stop(reason)
+    report = node.report(reason, time.monotonic() - wall0, time.process_time() - cpu0)
+    if config.report_path is not None:
+        config.report_path.write_text(json.dumps(report, indent=2) + "\n")
+    if error is not None:
+        raise error
+    return report
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``teleop plant`` to the root parser."""
+    p = sub.add_parser("plant", help="serve the simulated arm over Zenoh", description=DESCRIPTION)
+    add_plant_flags(p)
+    add_zenoh_flags(p)
+    p.set_defaults(func=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Parse → config → session → loop; prints a one-line summary on stderr at the end."""
+    from teleop.robot import load_arm
+
+    install_termination_handlers()
+    arm = load_arm()
+    config = config_from_args(args, arm)
+    keys = Keys(args.prefix)
+    with open_session(zenoh_config_from_args(args)) as session:
+        report = serve(session, keys, arm, config)
+    print(
+        f"plant: stopped ({report['exit_reason']}) at t = {report['t_s']:.3f} s; "
+        f"{report['applied']} of {report['received']} commands applied, "
+        f"{report['physics_overruns']} physics overruns",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m plant_server``: the same flags and behaviour as ``teleop plant``."""
+    from teleop.cli import OneLineParser, run_reporting_errors
+
+    parser = OneLineParser(prog="python -m plant_server", description=DESCRIPTION)
+    add_plant_flags(parser)
+    add_zenoh_flags(parser)
+    args = parser.parse_args(argv)
+    return run_reporting_errors(parser.prog, run_command, args)
+
+
+__all__ = ["PEERS", "add_plant_flags", "config_from_args", "main", "register", "serve"]

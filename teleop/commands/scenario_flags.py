@@ -1,0 +1,112 @@
+"""The scenario's flags, shared by ``teleop experiment``, ``teleop demo`` and ``teleop operator``.
+
+Every flag but four comes from the config dataclasses (:mod:`teleop.settings.flags`): their
+defaults and help are written once, in the dataclass. The four are the preset, ``--delay``
+(shorthand for ``--link-set delay_s=D``), ``--link-set`` and ``--state-link-set`` (the link's
+KEY=VALUE settings of :mod:`teleop.settings.link`, for the command and the state path).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from teleop.errors import ConfigError
+from teleop.experiment.scenario import PRESETS, Scenario, preset
+from teleop.link import ConstantDelay, LinkConfig
+from teleop.settings.flags import add_flags, build, to_argv
+from teleop.settings.link import apply_settings, parse_assignments, resolve_trace_file, settings_of
+
+SET_HELP = (
+    "{path} impairment as the link's KEY=VALUE settings (`teleop link --help` lists the keys), "
+    "e.g. jitter=normal jitter_std_s=0.005 or ramp_to_s=0.6 ramp_duration_s=2; repeatable"
+)
+
+
+def add_scenario_flags(p: argparse.ArgumentParser) -> None:
+    """The preset, the link flags and every flagged field of :class:`Scenario`."""
+    p.add_argument("preset", nargs="?", help=f"one of {', '.join(PRESETS)} (default: custom)")
+    p.add_argument(
+        "--delay",
+        type=float,
+        help="true constant delay D of the command path [s] (default 0.9); a profile given with "
+        "--link-set replaces it",
+    )
+    p.add_argument("--link-set", action="append", default=[], metavar="KEY=VALUE",
+                   help=SET_HELP.format(path="command-path"))  # fmt: skip
+    p.add_argument("--state-link-set", action="append", default=[], metavar="KEY=VALUE",
+                   help=SET_HELP.format(path="state-path (measurement)"))  # fmt: skip
+    add_flags(p, Scenario)
+
+
+def _link(base: LinkConfig, delay: float | None, words: list[str], flag: str) -> LinkConfig:
+    try:
+        if delay is not None:
+            base = replace(base, profile=ConstantDelay(delay))
+    except ConfigError as exc:
+        raise ConfigError("--delay", exc.value, exc.requirement) from None
+    if not words:
+        return base
+    try:
+        return apply_settings(base, resolve_trace_file(parse_assignments(words)), at_s=0.0)
+    except ConfigError as exc:
+        raise ConfigError(f"{flag} {exc.field}", exc.value, exc.requirement) from None
+
+
+def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
+    """The scenarios the flags describe: the preset's (or one custom run), flags applied.
+
+    Raises:
+        ConfigError: naming the flag (not the internal field) that holds a bad value.
+    """
+    out = []
+    for s in preset(args.preset) if args.preset else [Scenario()]:
+        link = _link(s.link, args.delay, args.link_set, "--link-set")
+        state = _link(s.state_link, None, args.state_link_set, "--state-link-set")
+        try:
+            base = replace(s, link=link, state_link=state)
+        except ConfigError:  # the new link needs the new --max-age first
+            base = None
+        try:
+            if base is not None:
+                out.append(build(Scenario, args, base))
+            else:
+                out.append(replace(build(Scenario, args, s), link=link, state_link=state))
+        except ConfigError as exc:
+            field = "--max-age" if exc.field == "max_age_s" else exc.field
+            raise ConfigError(field, exc.value, exc.requirement) from None
+    return out
+
+
+def scenario_argv(s: Scenario) -> list[str]:
+    """Flags that rebuild ``s`` in another process (link settings included)."""
+    argv = to_argv(Scenario, s, skip=("name", "link", "state_link"))
+    argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--link-set", s.link))]
+    argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--state-link-set", s.state_link))]
+    return argv
+
+
+def _pairs(words: list[str]) -> list[tuple[str, str]]:
+    return list(zip(words[::2], words[1::2], strict=True))
+
+
+def link_set_words(flag: str, config: LinkConfig) -> list[str]:
+    """``flag KEY=VALUE`` pairs for every setting of ``config`` that differs from no impairment."""
+    plain = settings_of(LinkConfig())
+    out: list[str] = []
+    for key, value in settings_of(config).items():
+        if plain.get(key, object()) != value:
+            out += [flag, f"{key}={_text(value)}"]
+    return out
+
+
+def _text(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        if value and isinstance(value[0], list | tuple):  # steps: t:d,t:d
+            return ",".join(f"{float(t)!r}:{float(d)!r}" for t, d in value)
+        return ",".join(repr(float(v)) for v in value)
+    return str(value)

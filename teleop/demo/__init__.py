@@ -1,0 +1,1 @@
+"""``teleop demo``: the four processes' plan (pure) and their run under one supervisor."""

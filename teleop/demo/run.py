@@ -1,0 +1,95 @@
+"""Running the demo's plan: start the four processes, wait for the operator, stop, collect.
+
+The processes run over Zenoh on loopback (peer mode, fixed endpoints, multicast scouting off, a
+full mesh of TCP links made in start order) under one :class:`~teleop.supervisor.Supervisor`;
+on any failure or Ctrl-C every child is stopped (SIGINT, then SIGKILL after a timeout).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from teleop.clock import ClockMode
+from teleop.demo.plan import ROLES, VIEWER_NICENESS, DemoSettings, endpoints, plan
+from teleop.errors import TeleopError
+from teleop.supervisor import Supervisor
+
+#: Longest wait for each process's liveliness token at start, in [s].
+STARTUP_TIMEOUT_S = 30.0
+#: Poll period of the wait for the operator, in [s].
+POLL_S = 0.05
+
+
+def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) -> dict[str, object]:
+    """Start the processes, run the scenario, stop everything, return the reports.
+
+    Raises:
+        TeleopError: a process failed to start or exited with an error, the run overran, or a
+            report is missing.
+    """
+    from teleop.messages import Keys
+    from teleop.transport.zenoh_io import ZenohConfig, open_session, wait_for_liveliness
+
+    run_dir = settings.run_dir
+    specs = plan(settings)
+    keys = Keys(settings.prefix)
+    alive = {r: getattr(keys, f"{r}_alive") for r in ROLES}
+    eps = endpoints(settings)
+    t_start = time.monotonic()
+    with Supervisor(run_dir / "logs", new_session=True) as sup:
+        with open_session(ZenohConfig(connect=tuple(eps[r] for r in ROLES[:3]))) as session:
+            for spec in specs[:-1]:
+                nice = VIEWER_NICENESS if spec.role == "viewer" else 0
+                child = sup.start(spec.role, spec.args, niceness=nice)
+                deadline = time.monotonic() + startup_timeout_s
+                while True:
+                    try:
+                        wait_for_liveliness(session, [alive[spec.role]], timeout_s=1.0)
+                        break
+                    except TeleopError:
+                        if not child.alive():
+                            raise TeleopError(
+                                f"the {spec.role} exited at start: {child.log_tail()}"
+                            ) from None
+                        if time.monotonic() > deadline:
+                            raise TeleopError(
+                                f"the {spec.role} did not come up within {startup_timeout_s:g} s"
+                            ) from None
+        operator = sup.start("operator", specs[-1].args)
+        realtime = settings.clock is ClockMode.REALTIME
+        budget = startup_timeout_s + 20.0 + (3.0 * settings.duration_s if realtime else 600.0)
+        deadline = time.monotonic() + budget
+        while operator.alive():
+            for role in ("plant", "link", "viewer"):
+                code = sup.children[role].popen.poll()
+                # In lockstep the plant ends by itself after its last tick (exit 0).
+                if code is not None and (code != 0 or role != "plant"):
+                    raise TeleopError(f"the {role} exited early: {sup.children[role].log_tail()}")
+            if time.monotonic() > deadline:
+                raise TeleopError(f"the operator did not finish within {budget:.0f} s")
+            time.sleep(POLL_S)
+        if operator.popen.returncode != 0:
+            raise TeleopError(
+                f"the operator failed (exit {operator.popen.returncode}): {operator.log_tail()}"
+            )
+        sup.stop_all()
+        codes = {r: c.popen.returncode for r, c in sup.children.items()}
+    bad = {r: c for r, c in codes.items() if c not in (0, None)}
+    if bad:
+        raise TeleopError(f"processes exited with errors {bad}: see {run_dir / 'logs'}")
+    return {
+        "exit_codes": codes,
+        "elapsed_s": time.monotonic() - t_start,
+        "plant": _read_json(run_dir / "plant_report.json"),
+        "link": _read_json(run_dir / "link_report.json"),
+        "operator": _read_json(run_dir / "operator_stats.json"),
+    }
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise TeleopError(f"the report {path} cannot be read ({exc})") from None

@@ -1,0 +1,515 @@
+"""The link's side of the loop: two impairment models between operator and plant.
+
+:class:`LinkNode` owns the command-path and the state-path :class:`~teleop.link.LinkModel`,
+decodes payloads only to read their ``seq`` (and, in lockstep, their time), forwards the exact
+bytes, publishes one LinkTelemetry per message and one ``link/changes`` record per settings
+change, and answers ``link/control``. Its transport and clock are arguments.
+
+**Realtime** (:func:`run_realtime`): every payload is submitted at its receive time on the
+link's clock and published at its release time. The loop sleeps until the next release or the
+next input; the last :data:`SPIN_S` before a release is spent polling the clock, because a
+timed wait oversleeps by about 0.25 ms on Linux. ``realized_delay_s`` is publish time minus
+receive time on that clock; ``chosen_delay_s`` is the model's.
+
+**Lockstep** (:mod:`teleop.loop.lockstep`, steps 2 and 4): a state is submitted at its ``t_s``
+and answered by one StateBatch; a command is submitted at its ``t_s`` and answered by one
+CommandBatch. Nothing sleeps; ``realized_delay_s`` is the simulated release time minus the
+send time.
+
+**Runtime changes**: a ``set`` applies to every message the link receives after the instant the
+request is handled (the link's clock then; in lockstep, the latest simulated time it has seen);
+queued messages keep their release times; relative ramps start at that instant.
+
+**Ground truth**: the base delay d(t) each message got is kept per path by ``seq``
+(:meth:`LinkNode.truth`): the trace's ``delay_true_s`` is joined from it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from array import array
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.clock import Clock, ClockMode
+from teleop.control.controller import DEFAULT_RATE_HZ
+from teleop.control.history import BREAKPOINT_TOL_S
+from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.link import LinkConfig, LinkModel
+from teleop.link.records import Delivery, Drop
+from teleop.loop.lockstep import LOCKSTEP_TIMEOUT_S, serve_lockstep
+from teleop.messages import (
+    CommandBatch,
+    JointState,
+    Keys,
+    LinkControl,
+    LinkTelemetry,
+    StateBatch,
+    TorqueCommand,
+    decode,
+    encode,
+)
+from teleop.settings.flags import flag
+from teleop.settings.link import apply_settings, settings_of, wire_settings
+from teleop.stats import summary
+from teleop.transport.base import Inbox, Queries, Sample
+
+COMMAND = "command"
+STATE = "state"
+
+MAX_SAMPLES = 1 << 20
+"""Per-message records kept per path (release errors, base delays): ~3 h at 100 Hz."""
+SPIN_S = 4e-4
+"""Last stretch before a release [s] spent polling the clock instead of in a timed wait, which
+oversleeps by ~0.25 ms (p90 ~0.35 ms) on the 2-vCPU test VM."""
+YIELD_ABOVE_S = 1e-4
+"""While polling, yield the GIL only when more than this is left [s]."""
+IDLE_WAIT_S = 0.05
+"""Longest single wait [s] when nothing is queued: control requests are served this often."""
+
+
+@dataclass(frozen=True)
+class LinkLoopConfig:
+    """How the link's loop runs.
+
+    Attributes:
+        clock: realtime or lockstep.
+        rate_hz: Lockstep tick rate in [Hz]: tick k ends at ``(k + 1) / rate_hz``.
+        command: Impairment of the command path at start.
+        state: Impairment of the state path at start (default: none).
+        seed: Seed of the command-path model; the state path's seed derives from it.
+        lockstep_timeout_s: Lockstep: longest wall wait for the next message once started, [s].
+    """
+
+    clock: ClockMode = flag(
+        ClockMode.REALTIME,
+        help="realtime: wall clock, messages released at their release time; lockstep: one "
+        "StateBatch and one CommandBatch per plant tick, nothing sleeps",
+    )
+    rate_hz: float = flag(DEFAULT_RATE_HZ, name="--rate", help="lockstep tick rate [Hz]")
+    command: LinkConfig = field(default_factory=LinkConfig)
+    state: LinkConfig = field(default_factory=LinkConfig)
+    seed: int = flag(0, help="seed of the impairment model")
+    lockstep_timeout_s: float = flag(
+        LOCKSTEP_TIMEOUT_S,
+        name="--lockstep-timeout",
+        help="lockstep: longest wait for the next state or command once started [s]",
+    )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "clock", ClockMode(self.clock))
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ConfigError("rate_hz", self.rate_hz, "must be a finite rate > 0 [Hz]")
+        if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0):
+            raise ConfigError("lockstep_timeout_s", self.lockstep_timeout_s, "must be > 0 [s]")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError("seed", self.seed, "must be an integer >= 0")
+
+    @property
+    def state_seed(self) -> int:
+        """Seed of the state-path model, independent of the command path's."""
+        return int(np.random.SeedSequence(self.seed, spawn_key=(1,)).generate_state(1)[0])
+
+
+class PathStats:
+    """What the loop measures on one path, beyond the model's own counters."""
+
+    def __init__(self) -> None:
+        self.undecodable = 0
+        self.delivered = 0
+        self.sum_chosen_s = 0.0
+        self.sum_realized_s = 0.0
+        self.max_realized_s: float | None = None
+        self.release_error_s = array("d")  # forward time - scheduled release, every copy
+        self.truth_seq = array("q")  # seq -> base delay d(t_send) of every submitted message
+        self.truth_base_s = array("d")
+
+    def submitted(self, seq: int, base_s: float) -> None:
+        """Record the base delay a message got (ground truth for the trace)."""
+        if seq >= 0 and len(self.truth_seq) < MAX_SAMPLES:
+            self.truth_seq.append(seq)
+            self.truth_base_s.append(base_s)
+
+    def forwarded(self, d: Delivery, realized_s: float, release_error_s: float) -> None:
+        """Record one forwarded copy: delay stats for originals, timing error for all."""
+        if len(self.release_error_s) < MAX_SAMPLES:
+            self.release_error_s.append(release_error_s)
+        if d.fate != "delivered":
+            return
+        self.delivered += 1
+        self.sum_chosen_s += d.chosen_delay_s
+        self.sum_realized_s += realized_s
+        if self.max_realized_s is None or realized_s > self.max_realized_s:
+            self.max_realized_s = realized_s
+
+    def summary(self) -> dict[str, object]:
+        """Means, max and release-error figures, as plain JSON values."""
+        n = self.delivered
+        return {
+            "undecodable": self.undecodable,
+            "mean_chosen_delay_s": self.sum_chosen_s / n if n else None,
+            "mean_realized_delay_s": self.sum_realized_s / n if n else None,
+            "max_realized_delay_s": self.max_realized_s,
+            "release_error_s": summary(self.release_error_s),
+        }
+
+
+class ControlRejectedError(TeleopError):
+    """A control request the link refuses; the message is the one-line reason."""
+
+
+class LinkNode:
+    """The link's bookkeeping around its two models; single-threaded.
+
+    Args:
+        config: How the loop runs.
+        keys: The key expressions.
+        transport: Where forwarded payloads, batches, telemetry and change records go.
+        clock: Realtime: receive, release and forward times. Both: the ``wall_s`` stamps.
+    """
+
+    def __init__(self, config: LinkLoopConfig, keys: Keys, transport, clock: Clock) -> None:
+        self.config = config
+        self.keys = keys
+        self.transport = transport
+        self.clock = clock
+        self.models = {
+            COMMAND: LinkModel(config.command, seed=config.seed),
+            STATE: LinkModel(config.state, seed=config.state_seed),
+        }
+        self.stats = {COMMAND: PathStats(), STATE: PathStats()}
+        self.changes: list[dict[str, object]] = []
+        self.sim_time_s = 0.0  # lockstep: the latest simulated time seen
+        self._telemetry_seq = 0
+        self._change_seq = 0
+        self._reply_seq = 0
+        self._operator_started = False  # lockstep: a state has reached the operator
+        self._awaiting: tuple[int, float] | None = None  # lockstep: (tick, t_k) of the command
+
+    # -- realtime --------------------------------------------------------------------------------
+
+    def receive(self, channel: str, payload: bytes, t_s: float) -> None:
+        """Submit a payload received at ``t_s`` [s]; drops are reported at once."""
+        seq = self._seq_of(channel, payload)
+        self._submit(channel, payload, t_s, -1 if seq is None else seq)
+
+    def next_release_s(self) -> float | None:
+        """The earliest scheduled release over both paths [s], or None."""
+        times = [t for m in self.models.values() if (t := m.next_release_s()) is not None]
+        return min(times) if times else None
+
+    def release_due(self) -> None:
+        """Publish everything due now, payloads first, then their telemetry."""
+        sent: list[tuple[str, Delivery, float]] = []
+        for channel, model in self.models.items():
+            key = self.keys.command if channel == COMMAND else self.keys.state
+            for d in model.pop_due(self.clock.now_s()):
+                t_fwd = self.clock.now_s()
+                self.transport.publish(key, d.payload)
+                sent.append((channel, d, t_fwd))
+        for channel, d, t_fwd in sent:
+            realized = max(0.0, t_fwd - d.t_send_s)
+            self.stats[channel].forwarded(d, realized, t_fwd - d.release_s)
+            if d.seq >= 0:
+                self._telemetry(channel, d.seq, d.fate, d.chosen_delay_s, realized, t_fwd)
+
+    # -- lockstep --------------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """A link never ends by itself; its process stops it."""
+        return False
+
+    def on_sample(self, sample: Sample) -> None:
+        """Lockstep: a state (step 2) or a command (step 4) of the current tick.
+
+        Raises:
+            TeleopError: a payload does not decode or comes out of turn: lockstep cannot go on.
+        """
+        if sample.key == self.keys.state_raw:
+            self._lockstep_state(sample.payload)
+        elif sample.key == self.keys.command_raw:
+            self._lockstep_command(sample.payload)
+
+    def _lockstep_state(self, payload: bytes) -> None:
+        try:
+            state = decode(payload, expected=JointState)
+        except DecodeError as e:
+            self.stats[STATE].undecodable += 1
+            raise TeleopError(f"lockstep: undecodable state on state/raw ({e})") from None
+        if self._awaiting is not None:
+            raise TeleopError(
+                f"lockstep: state seq={state.seq} while the command of tick "
+                f"{self._awaiting[0]} is awaited"
+            )
+        k, t_k = state.seq, state.t_s
+        self.sim_time_s = max(self.sim_time_s, t_k)
+        self._submit(STATE, payload, t_k, state.seq)
+        released = self.models[STATE].pop_due(t_k + BREAKPOINT_TOL_S)
+        batch = StateBatch(
+            seq=k, t_s=t_k, wall_s=self.clock.wall_s(), states=[d.payload for d in released]
+        )
+        self.transport.publish(self.keys.state_lockstep, encode(batch))
+        for d in released:
+            self.stats[STATE].forwarded(d, d.latency_s, 0.0)
+            if d.seq >= 0:
+                self._operator_started = True
+                self._telemetry(STATE, d.seq, d.fate, d.chosen_delay_s, d.latency_s, t_k)
+        if self._operator_started:
+            self._awaiting = (k, t_k)
+        else:
+            self._command_batch(k, t_k)
+
+    def _lockstep_command(self, payload: bytes) -> None:
+        try:
+            cmd = decode(payload, expected=TorqueCommand)
+        except DecodeError as e:
+            self.stats[COMMAND].undecodable += 1
+            raise TeleopError(f"lockstep: undecodable command on cmd/raw ({e})") from None
+        if self._awaiting is None:
+            raise TeleopError(f"lockstep: command seq={cmd.seq} arrived when none was awaited")
+        k, t_k = self._awaiting
+        if abs(cmd.t_s - t_k) > 1e-9:
+            raise TeleopError(f"lockstep: command seq={cmd.seq} stamped {cmd.t_s}, tick {t_k}")
+        self._awaiting = None
+        try:
+            self._submit(COMMAND, payload, cmd.t_s, cmd.seq)
+        except ValueError as e:
+            raise TeleopError(f"lockstep: command seq={cmd.seq}: {e}") from None
+        self._command_batch(k, t_k)
+
+    def _command_batch(self, k: int, t_k: float) -> None:
+        up_to_s = float(k + 1) / self.config.rate_hz
+        # A release within 1e-12 s of the tick's end belongs to the next tick, whose first
+        # instant it is.
+        released = self.models[COMMAND].pop_due(up_to_s - BREAKPOINT_TOL_S)
+        batch = CommandBatch(
+            seq=k,
+            t_s=t_k,
+            wall_s=self.clock.wall_s(),
+            up_to_s=up_to_s,
+            release_s=[d.release_s for d in released],
+            commands=[d.payload for d in released],
+        )
+        self.transport.publish(self.keys.command_lockstep, encode(batch))
+        for d in released:
+            self.stats[COMMAND].forwarded(d, d.latency_s, 0.0)
+            self._telemetry(COMMAND, d.seq, d.fate, d.chosen_delay_s, d.latency_s, t_k)
+
+    # -- both ------------------------------------------------------------------------------------
+
+    def _submit(self, channel: str, payload: bytes, t_s: float, seq: int) -> None:
+        for record in self.models[channel].submit(payload, t_s, seq):
+            if record.fate != "duplicate":
+                self.stats[channel].submitted(seq, record.base_delay_s)
+            if isinstance(record, Drop) and seq >= 0:
+                self._telemetry(channel, seq, "dropped", record.base_delay_s, None, t_s)
+
+    def _seq_of(self, channel: str, payload: bytes) -> int | None:
+        expected = TorqueCommand if channel == COMMAND else JointState
+        try:
+            return decode(payload, expected=expected).seq
+        except DecodeError:
+            self.stats[channel].undecodable += 1
+            return None
+
+    def _telemetry(
+        self,
+        channel: str,
+        msg_seq: int,
+        fate: str,
+        chosen_s: float,
+        realized_s: float | None,
+        t_s: float,
+    ) -> None:
+        msg = LinkTelemetry(
+            seq=self._telemetry_seq,
+            t_s=max(0.0, t_s),
+            wall_s=self.clock.wall_s(),
+            channel=channel,
+            msg_seq=msg_seq,
+            fate=fate,
+            chosen_delay_s=chosen_s,
+            realized_delay_s=realized_s,
+        )
+        self._telemetry_seq += 1
+        self.transport.publish(self.keys.link_telemetry, encode(msg))
+
+    def truth(self, channel: str) -> dict[int, float]:
+        """seq -> the base delay d(t_send) [s] the path gave each message (the ground truth)."""
+        st = self.stats[channel]
+        return dict(zip(st.truth_seq, st.truth_base_s, strict=True))
+
+    # -- control ---------------------------------------------------------------------------------
+
+    def now_s(self) -> float:
+        """The link's notion of now [s]: its clock, or the latest simulated time in lockstep."""
+        if self.config.clock is ClockMode.LOCKSTEP:
+            return self.sim_time_s
+        return self.clock.now_s()
+
+    def serve(self, queries: Queries) -> None:
+        """Answer every waiting ``link/control`` request."""
+        while (query := queries.try_recv()) is not None:
+            try:
+                query.reply(self.control(query.payload))
+            except ControlRejectedError as e:
+                query.reply_err(str(e))
+
+    def control(self, payload: bytes | None) -> bytes:
+        """Answer one ``link/control`` request; a ``set`` takes effect now (module docstring).
+
+        Args:
+            payload: The encoded LinkControl; None (a bare get) reads the settings.
+
+        Returns:
+            The encoded reply, ``LinkControl(op="get")`` with the settings now in force and
+            ``t_s`` = the change instant (``set``) or now (``get``).
+
+        Raises:
+            ControlRejectedError: the request does not decode or a setting is invalid (one line).
+        """
+        try:
+            request = None if payload is None else decode(payload, expected=LinkControl)
+        except DecodeError as e:
+            raise ControlRejectedError(f"link/control: {e}") from None
+        model = self.models[COMMAND]
+        at_s = self.now_s()
+        if request is not None and request.op == "set":
+            try:
+                new = apply_settings(model.config, dict(request.settings), at_s)
+                record = model.change(new, at_s)
+            except (ConfigError, ValueError) as e:
+                raise ControlRejectedError(one_line(str(e))) from None
+            old_text, new_text = settings_of(record.old), settings_of(record.new)
+            self.changes.append(
+                {
+                    "effective_s": record.effective_s,
+                    "requested": dict(request.settings),
+                    "old": old_text,
+                    "new": new_text,
+                    "changed": {
+                        k: [old_text.get(k), new_text.get(k)]
+                        for k in {**old_text, **new_text}
+                        if old_text.get(k) != new_text.get(k)
+                    },
+                }
+            )
+            change = LinkControl(
+                seq=self._change_seq,
+                t_s=record.effective_s,
+                wall_s=self.clock.wall_s(),
+                op="set",
+                settings=wire_settings(new_text),
+            )
+            self._change_seq += 1
+            self.transport.publish(self.keys.link_changes, encode(change))
+        reply = LinkControl(
+            seq=self._reply_seq,
+            t_s=at_s,
+            wall_s=self.clock.wall_s(),
+            op="get",
+            settings=wire_settings(settings_of(model.config)),
+        )
+        self._reply_seq += 1
+        return encode(reply)
+
+    # -- report ----------------------------------------------------------------------------------
+
+    def report(self) -> dict[str, object]:
+        """The exit report: per path the model counters, the measured delays and timing, and
+        the ground truth (``truth``: ``seq`` and ``base_delay_s`` lists)."""
+        channels = {}
+        for name, model in self.models.items():
+            c = model.counters()
+            st = self.stats[name]
+            channels[name] = {
+                "submitted": c.submitted,
+                "delivered": c.delivered,
+                "dropped": c.dropped,
+                "duplicated": c.duplicated,
+                "queued": c.queued,
+                **st.summary(),
+                "model_counters": c.as_dict(),
+                "truth": {"seq": list(st.truth_seq), "base_delay_s": list(st.truth_base_s)},
+            }
+        return {
+            "clock": self.config.clock.value,
+            "rate_hz": self.config.rate_hz,
+            "seed": self.config.seed,
+            "settings": settings_of(self.models[COMMAND].config),
+            "state_settings": settings_of(self.models[STATE].config),
+            "changes": self.changes,
+            "channels": channels,
+        }
+
+
+def one_line(text: str) -> str:
+    """``text`` with line breaks folded, for error replies and stderr."""
+    return " ".join(text.split())
+
+
+# -- loops -----------------------------------------------------------------------------------------
+
+
+def wait_until(clock: Clock, t_s: float) -> None:
+    """Poll ``clock`` until ``t_s`` [s], yielding the GIL while more than YIELD_ABOVE_S is left."""
+    while (remaining := t_s - clock.now_s()) > 0:
+        if remaining > YIELD_ABOVE_S:
+            time.sleep(0)
+
+
+def run_realtime(node: LinkNode, inbox: Inbox, queries: Queries) -> None:
+    """Submit inputs as they come, publish releases on time; until interrupted.
+
+    A release due within :data:`SPIN_S` goes out before an input that arrived meanwhile is
+    handled: the input's receive time is already stamped, the release's is not yet.
+    """
+    clock = node.clock
+    while True:
+        nxt = node.next_release_s()
+        wait_s = IDLE_WAIT_S if nxt is None else min(IDLE_WAIT_S, nxt - clock.now_s() - SPIN_S)
+        sample = inbox.get(wait_s) if wait_s > 0 else inbox.get_nowait()
+        _release_if_due(node)
+        if sample is not None:
+            channel = COMMAND if sample.key == node.keys.command_raw else STATE
+            node.receive(channel, sample.payload, sample.t_recv_s)
+            _release_if_due(node)
+        node.serve(queries)
+
+
+def _release_if_due(node: LinkNode) -> None:
+    nxt = node.next_release_s()
+    if nxt is not None and nxt - node.clock.now_s() <= SPIN_S:
+        wait_until(node.clock, nxt)
+        node.release_due()
+
+
+def run_lockstep(node: LinkNode, inbox: Inbox, queries: Queries) -> None:
+    """Lockstep over a real transport, until interrupted.
+
+    Raises:
+        TeleopError: no message for ``lockstep_timeout_s`` once started, or a protocol error.
+    """
+    serve_lockstep(
+        node.on_sample,
+        lambda: node.done,
+        inbox,
+        node.clock,
+        node.config.lockstep_timeout_s,
+        serve=lambda: node.serve(queries),
+    )
+
+
+__all__ = [
+    "COMMAND",
+    "STATE",
+    "ControlRejectedError",
+    "LinkLoopConfig",
+    "LinkNode",
+    "one_line",
+    "run_lockstep",
+    "run_realtime",
+]

@@ -1,0 +1,323 @@
+"""The operator's side of the loop: one controller step per tick, a command and telemetry out.
+
+:class:`OperatorNode` holds the newest valid state it has received (an older or invalid one is
+counted and ignored: the operator never computes from an invalid state nor goes back in time)
+and ticks the :class:`~teleop.control.controller.DelayAdaptiveController` on it:
+
+* lockstep (:meth:`OperatorNode.on_sample`): each StateBatch of tick k brings the states released
+  by t_k; once it holds a state the node ticks at t = t_k (the state may be older when the state
+  path delays it) and the command leaves at t_k;
+* realtime (:func:`run_realtime`): on each arrival it takes the newest state queued (the ones it
+  supersedes are counted as ``skipped_states``) and ticks at t = its clock − the clock at the
+  first state; the command is committed at its true send time, after the compute time, so the
+  held-input history holds true send times.
+
+A tick misses its deadline when its compute time exceeds the command period. A PlantStatus with
+mode STOPPED ends the run. The stopwatch measuring compute time is injected like the clock.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from teleop.clock import Clock, ClockMode
+from teleop.control.controller import ControllerConfig, DelayAdaptiveController, gravity_hold
+from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.loop.lockstep import serve_lockstep, tick_count
+from teleop.loop.recorder import TraceRecorder
+from teleop.messages import (
+    ControllerTelemetry,
+    JointState,
+    Keys,
+    PlantStatus,
+    StateBatch,
+    TorqueCommand,
+    decode,
+    encode,
+)
+from teleop.robot.arm import ArmModel
+from teleop.stats import summary
+from teleop.trajectory import JointTrajectory
+from teleop.transport.base import Inbox, Sample, Transport
+
+START_TOLERANCE_RAD = 0.01
+"""Realtime: a first pose farther than this from the reference's start gets a move to it."""
+
+
+@dataclass(frozen=True)
+class OperatorLoopConfig:
+    """What the operator runs and how.
+
+    Attributes:
+        controller: The controller's settings.
+        duration_s: How long the run lasts, in [s]; None: the trajectory's lead-in + motion
+            (in realtime including the move to the start).
+        clock: realtime (t = the operator's clock since the first state) or lockstep (t = the
+            tick time of each StateBatch, the plant's simulated time).
+        state_timeout_s: Realtime: exit with an error if no state arrives for this long, in [s].
+        go_to_start_s: Realtime: if the first measured pose is more than 0.01 rad from the
+            reference's start, a C5 segment of this length is prepended to get there, in [s].
+    """
+
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    duration_s: float | None = None
+    clock: ClockMode = ClockMode.REALTIME
+    state_timeout_s: float = 10.0
+    go_to_start_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "clock", ClockMode(self.clock))
+        if self.duration_s is not None and not (
+            np.isfinite(self.duration_s) and self.duration_s > 0
+        ):
+            raise ConfigError("duration_s", self.duration_s, "must be finite and > 0")
+        for name in ("state_timeout_s", "go_to_start_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be finite and > 0")
+
+
+@dataclass
+class OperatorStats:
+    """Counters of one run."""
+
+    ticks: int = 0
+    invalid_states: int = 0
+    skipped_states: int = 0
+    out_of_order_states: int = 0
+    deadline_misses: int = 0
+    compute_times_s: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, object]:
+        """The counters and the compute-time figures (ms), as plain JSON values."""
+        cpu = summary(self.compute_times_s, scale=1e3)
+        return {
+            "ticks": self.ticks,
+            "invalid_states": self.invalid_states,
+            "skipped_states": self.skipped_states,
+            "out_of_order_states": self.out_of_order_states,
+            "deadline_misses": self.deadline_misses,
+            "compute_time_p50_ms": cpu["median"],
+            "compute_time_p99_ms": cpu["p99"],
+            "compute_time_max_ms": cpu["max"],
+        }
+
+
+def with_go_to_start(
+    trajectory: JointTrajectory, q_now: np.ndarray, duration_s: float
+) -> JointTrajectory:
+    """Prepend a C5 move from ``q_now`` to the trajectory's start, if it is not already there."""
+    w0 = trajectory.waypoints_rad[0]
+    if np.max(np.abs(q_now - w0)) <= START_TOLERANCE_RAD:
+        return trajectory
+    waypoints = np.vstack((q_now, trajectory.waypoints_rad))
+    durations = np.concatenate(([duration_s], trajectory.durations_s))
+    return JointTrajectory(waypoints, durations, trajectory.lead_in_s)
+
+
+class OperatorNode:
+    """The controller behind a transport.
+
+    Args:
+        arm: The arm model.
+        trajectory: The reference (its lead-in is D̂0, :func:`teleop.experiment.reference`).
+        config: What to run.
+        keys: The key expressions.
+        transport: Where commands and telemetry go.
+        clock: Realtime: the operator's time. Both: the ``wall_s`` stamps.
+        stopwatch: Measures compute time, in [s] (``time.perf_counter``).
+    """
+
+    def __init__(
+        self,
+        arm: ArmModel,
+        trajectory: JointTrajectory,
+        config: OperatorLoopConfig,
+        keys: Keys,
+        transport: Transport,
+        clock: Clock,
+        stopwatch: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.arm = arm
+        self.trajectory = trajectory
+        self.config = config
+        self.keys = keys
+        self.transport = transport
+        self.clock = clock
+        self.stopwatch = stopwatch
+        self.stats = OperatorStats()
+        self.recorder = TraceRecorder()
+        self.controller: DelayAdaptiveController | None = None
+        self.state: JointState | None = None
+        self.end_reason: str | None = None
+        self.duration_s = config.duration_s or trajectory.duration_s
+        self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
+        self._seq = 0
+
+    @property
+    def done(self) -> bool:
+        """True once the run has ended (its last tick, or the plant stopped)."""
+        return self.end_reason is not None
+
+    # -- states ----------------------------------------------------------------------------------
+
+    def absorb(self, payload: bytes) -> bool:
+        """Take a JointState payload if it is valid and newer than the one held; True if taken."""
+        try:
+            state = decode(payload, expected=JointState)
+        except DecodeError:
+            self.stats.invalid_states += 1
+            return False
+        if self.state is not None and state.seq <= self.state.seq:
+            self.stats.out_of_order_states += 1
+            return False
+        self.state = state
+        return True
+
+    def on_sample(self, sample: Sample) -> None:
+        """Lockstep: a StateBatch is a tick; a STOPPED PlantStatus ends the run."""
+        if self.done:
+            return
+        if sample.key == self.keys.plant_status:
+            self._on_status(sample.payload)
+            return
+        batch = decode(sample.payload, expected=StateBatch)
+        for payload in batch.states:
+            self.absorb(payload)
+        if self.state is not None:
+            self.tick(batch.t_s, sent_at_s=batch.t_s)
+        if batch.seq >= self.n_ticks - 1:
+            self.end_reason = "duration"
+
+    def _on_status(self, payload: bytes) -> None:
+        try:
+            status = decode(payload, expected=PlantStatus)
+        except DecodeError:
+            return
+        if status.mode == "STOPPED":
+            self.end_reason = f"the plant stopped ({status.hold_reason})"
+
+    # -- ticks -----------------------------------------------------------------------------------
+
+    def tick(self, t_s: float, sent_at_s: Callable[[], float] | float) -> None:
+        """One controller step at ``t_s`` on the state held; publish the command, telemetry.
+
+        Args:
+            t_s: The tick time, in [s].
+            sent_at_s: When the command leaves, in [s]: a number, or a callable read after the
+                compute (realtime: the true send time).
+        """
+        state = self.state
+        assert state is not None
+        cfg = self.config.controller
+        if self.controller is None:
+            self.controller = DelayAdaptiveController(
+                self.arm, self.trajectory, cfg, gravity_hold(self.arm, state.q)
+            )
+        x = np.concatenate((state.q, state.qd))
+        c0 = self.stopwatch()
+        out = self.controller.compute(t_s, x)
+        cpu = self.stopwatch() - c0
+        sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
+        wall_s = self.clock.wall_s()
+        seq = self._seq
+        self.transport.publish(
+            self.keys.command_raw,
+            encode(TorqueCommand(seq=seq, t_s=sent_at, wall_s=wall_s, tau=out.tau_sent,
+                                 state_seq=state.seq)),
+        )  # fmt: skip
+        self.controller.commit(sent_at, out.tau_sent)
+        stats = self.stats
+        if cpu > cfg.period_s:
+            stats.deadline_misses += 1
+        q_ref = self.trajectory.derivative(t_s, 0)
+        self.transport.publish(
+            self.keys.controller_telemetry,
+            encode(
+                ControllerTelemetry(
+                    seq=seq, t_s=t_s, wall_s=wall_s, delay_estimate_s=out.delay_estimate_s,
+                    prediction_error=out.prediction_error, compute_time_s=cpu,
+                    deadline_misses=stats.deadline_misses, q_ref=q_ref,
+                    tau_cmd=np.nan_to_num(out.tau_cmd, nan=0.0, posinf=0.0, neginf=0.0),
+                    state_seq=state.seq,
+                )
+            ),
+        )  # fmt: skip
+        self.recorder.add(t_s, state, q_ref, out.tau_cmd, out.delay_estimate_s, cpu, seq)
+        stats.compute_times_s.append(cpu)
+        stats.ticks += 1
+        self._seq += 1
+
+    def report(self) -> dict[str, object]:
+        """The stats, the end reason and the per-tick sequence numbers (to join the truth)."""
+        return {
+            **self.stats.summary(),
+            "end_reason": self.end_reason,
+            "command_seq": list(self.recorder.command_seq),
+            "state_seq": list(self.recorder.state_seq),
+        }
+
+    def write_trace(self, path: Path) -> None:
+        """Write the ticks so far as ``timeseries.csv`` (``delay_true_s`` NaN: see the recorder)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.recorder.trace().write_csv(path)
+
+
+def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
+    """Tick on each arrival of states, on the newest, until the scenario's duration.
+
+    Raises:
+        TeleopError: no state for ``state_timeout_s``.
+    """
+    cfg, clock = node.config, node.clock
+    origin_s = 0.0  # the operator clock at the first state is t = 0
+    while not node.done:
+        sample = inbox.get(cfg.state_timeout_s)
+        if sample is None:
+            raise TeleopError(f"no joint state received for {cfg.state_timeout_s:g} s")
+        taken = False
+        while sample is not None:
+            if sample.key == node.keys.plant_status:
+                node._on_status(sample.payload)
+            else:
+                if taken:
+                    node.stats.skipped_states += 1
+                taken = node.absorb(sample.payload) or taken
+            sample = inbox.get_nowait()
+        if node.done or not taken:
+            continue
+        if node.controller is None:
+            origin_s = clock.now_s()
+            node.trajectory = with_go_to_start(node.trajectory, node.state.q, cfg.go_to_start_s)
+            node.duration_s = cfg.duration_s or node.trajectory.duration_s
+        t = clock.now_s() - origin_s
+        if t > node.duration_s:
+            node.end_reason = "duration"
+            break
+        node.tick(t, sent_at_s=lambda t=t, o=origin_s: max(clock.now_s() - o, t + 1e-9))
+
+
+def run_lockstep(node: OperatorNode, inbox: Inbox) -> None:
+    """Lockstep over a real transport: tick on each StateBatch until the last tick.
+
+    Raises:
+        TeleopError: no batch for ``state_timeout_s`` once started.
+    """
+    serve_lockstep(
+        node.on_sample, lambda: node.done, inbox, node.clock, node.config.state_timeout_s
+    )
+
+
+__all__ = [
+    "OperatorLoopConfig",
+    "OperatorNode",
+    "OperatorStats",
+    "run_lockstep",
+    "run_realtime",
+    "with_go_to_start",
+]

@@ -1,0 +1,413 @@
+"""The plant's side of the loop: :class:`~teleop.sim.plant.Plant` behind a transport.
+
+:class:`PlantNode` turns the plant's state into JointState and PlantStatus messages, takes
+commands and answers ``plant/control`` requests. It owns no thread and reads no clock of its own:
+its transport and clock are arguments. Two drivers run it:
+
+* lockstep (:meth:`PlantNode.start_lockstep` + :meth:`PlantNode.on_sample`): tick k publishes
+  ``JointState(seq=k, t_s=k/rate_hz)``; the ``CommandBatch`` of tick k integrates [t_k, t_k+1)
+  with each command applied at its release time; then tick k+1 starts. The in-process run
+  (:func:`teleop.loop.lockstep.drive`) and ``teleop plant --clock lockstep`` both call exactly
+  this;
+* realtime (:func:`run_realtime`): the loop blocks until a command arrives or a state or status
+  is due, then integrates the physics up to the present and delivers the command at that instant
+  (plant time = clock time), so each command acts from when it arrives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from teleop.clock import Clock, ClockMode
+from teleop.control.controller import DEFAULT_RATE_HZ
+from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.loop.lockstep import LOCKSTEP_TIMEOUT_S, serve_lockstep, tick_count
+from teleop.messages import (
+    CommandBatch,
+    JointState,
+    Keys,
+    PlantControl,
+    PlantStatus,
+    decode,
+    encode,
+)
+from teleop.robot.arm import NQ
+from teleop.settings.flags import flag
+from teleop.sim.plant import Arrival, Plant
+from teleop.transport.base import Inbox, Queries, Sample, Transport
+
+#: Tolerance when comparing plant times on a grid, in [s] (as BREAKPOINT_TOL_S in the plant).
+TIME_TOL_S = 1e-9
+#: Most commands taken from the inbox per physics step (the rest wait for the next step).
+MAX_DRAIN = 256
+#: Capacity of the command inbox.
+INBOX_CAPACITY = 1024
+#: Longest single wait of a lockstep loop before it serves queries again, in [s].
+POLL_S = 0.01
+#: Longest hold_reason a PlantStatus carries (SCHEMA.md).
+MAX_REASON = 256
+#: A realtime wake-up later than this after its due time counts as an overrun, in [s].
+OVERRUN_S = 1e-3
+
+
+class LockstepTimeoutError(TeleopError):
+    """No usable CommandBatch (or no state subscriber) within the lockstep timeout."""
+
+
+@dataclass(frozen=True)
+class PlantLoopConfig:
+    """How the plant's loop runs.
+
+    Attributes:
+        clock: realtime or lockstep.
+        rate_hz: JointState rate, and the lockstep tick rate, in [Hz].
+        status_rate_hz: PlantStatus rate (plant time), plus one at every mode change, in [Hz].
+        duration_s: Stop after this much plant time; None runs until interrupted, in [s].
+            Lockstep runs ticks 0 .. round(duration_s * rate_hz) inclusive.
+        lockstep_timeout_s: Longest wall-clock wait for a lockstep batch, in [s].
+    """
+
+    clock: ClockMode = flag(
+        ClockMode.REALTIME,
+        help="realtime: physics paced by the wall clock, commands aged by wall_s; lockstep: one "
+        "tick per CommandBatch on cmd/lockstep, no sleeping",
+    )
+    rate_hz: float = flag(
+        DEFAULT_RATE_HZ, name="--rate", help="JointState and lockstep tick rate [Hz]"
+    )
+    status_rate_hz: float = flag(
+        10.0, name="--status-rate", help="PlantStatus rate [Hz of plant time], plus mode changes"
+    )
+    duration_s: float | None = flag(
+        None,
+        name="--duration",
+        help="stop after this much plant time [s]; lockstep runs ticks 0..round(duration*rate)",
+        show_default="until SIGINT/SIGTERM",
+    )
+    lockstep_timeout_s: float = flag(
+        LOCKSTEP_TIMEOUT_S,
+        name="--lockstep-timeout",
+        help="longest wall-clock wait for a lockstep batch or the --wait-for peers [s]",
+    )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "clock", ClockMode(self.clock))
+        for name in ("rate_hz", "status_rate_hz", "lockstep_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be finite and > 0")
+        d = self.duration_s
+        if d is not None and not (math.isfinite(d) and d > 0):
+            raise ConfigError("duration_s", d, "must be finite and > 0")
+
+    @property
+    def lockstep_ticks(self) -> int | None:
+        """How many ticks a lockstep run has (None: until interrupted)."""
+        return None if self.duration_s is None else tick_count(self.duration_s, self.rate_hz)
+
+
+class Schedule:
+    """Fires once per ``1/rate_hz`` of plant time; late firings are skipped, not bunched."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.next_s = 0.0
+
+    def due(self, t_s: float) -> bool:
+        """True (and schedule the next one) if ``t_s`` reached the next firing time."""
+        if t_s < self.next_s - TIME_TOL_S:
+            return False
+        self.next_s = (math.floor(t_s * self.rate_hz + 1e-6) + 1) / self.rate_hz
+        return True
+
+
+class PlantNode:
+    """A :class:`Plant` with its messages: states and statuses out, commands and requests in.
+
+    Args:
+        plant: The simulated arm behind its gate.
+        config: How the loop runs.
+        keys: The key expressions.
+        transport: Where states and statuses go.
+        clock: Stamps ``wall_s``; in realtime also the time the plant follows.
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        config: PlantLoopConfig,
+        keys: Keys,
+        transport: Transport,
+        clock: Clock,
+    ) -> None:
+        self.plant = plant
+        self.config = config
+        self.keys = keys
+        self.transport = transport
+        self.clock = clock
+        self.stopped = False
+        self.end_reason: str | None = None
+        self.state_seq = 0
+        self.status_seq = 0
+        self.published_mode: str | None = None
+        self.physics_overruns = 0
+        self.max_lag_s = 0.0
+        self.batches_other_seq = 0
+        self.batches_invalid = 0
+        self.queries = 0
+        self.tick = 0
+        self._statuses = Schedule(config.status_rate_hz)
+
+    @property
+    def mode(self) -> str:
+        """INIT, ACTIVE, HOLD, or STOPPED once :meth:`stop` ran."""
+        return "STOPPED" if self.stopped else self.plant.gate.mode
+
+    @property
+    def done(self) -> bool:
+        """True once the run has ended (its duration, or a state that is not finite)."""
+        return self.end_reason is not None
+
+    # --- outgoing --------------------------------------------------------------------------
+
+    def status(self) -> PlantStatus:
+        """The current mode and counters."""
+        g = self.plant.gate.state
+        return PlantStatus(
+            seq=self.status_seq,
+            t_s=max(self.plant.t_s, 0.0),
+            wall_s=self.clock.wall_s(),
+            mode=self.mode,
+            hold_reason=g.hold_reason[:MAX_REASON],
+            last_applied_seq=g.last_applied_seq,
+            **g.counters,
+        )
+
+    def publish_status(self) -> None:
+        """Put a PlantStatus on ``status/plant``."""
+        self.transport.publish(self.keys.plant_status, encode(self.status()))
+        self.status_seq += 1
+        self.published_mode = self.mode
+
+    def publish_status_if_mode_changed(self) -> None:
+        """Put a PlantStatus at once when the mode differs from the last one published."""
+        if self.mode != self.published_mode:
+            self.publish_status()
+
+    def publish_state(self, t_s: float) -> bool:
+        """Put the JointState stamped ``t_s`` (plant time); False (nothing sent) if not finite."""
+        p = self.plant
+        if not np.all(np.isfinite(p.x)):
+            self.end_reason = f"diverged: the state is not finite at t = {p.t_s:.3f} s"
+            return False
+        msg = JointState(
+            seq=self.state_seq,
+            t_s=t_s,
+            wall_s=self.clock.wall_s(),
+            q=p.x[:NQ],
+            qd=p.x[NQ:],
+            tau_applied=p.tau_applied,
+            mode=self.mode,
+            last_cmd_seq=p.gate.state.last_applied_seq,
+        )
+        self.transport.publish(self.keys.state_raw, encode(msg))
+        self.state_seq += 1
+        return True
+
+    # --- lockstep --------------------------------------------------------------------------
+
+    def start_lockstep(self) -> None:
+        """Publish the first status and tick 0's state."""
+        self.publish_status()
+        self._begin_tick()
+
+    def _begin_tick(self) -> None:
+        n = self.config.lockstep_ticks
+        if n is not None and self.tick >= n:
+            self.end_reason = "duration"
+            return
+        t_k = float(self.tick) / self.config.rate_hz  # the floats of np.arange(n) / rate
+        if not self.publish_state(t_k):
+            return
+        if self._statuses.due(t_k):
+            self.publish_status()
+
+    def on_sample(self, sample: Sample) -> None:
+        """Lockstep: a CommandBatch for the current tick integrates it and starts the next.
+
+        Batches with another ``seq`` and invalid payloads (including batches whose times do not
+        match the tick) are counted and ignored.
+        """
+        if self.done:
+            return
+        batch = self._check_batch(sample.payload)
+        if batch is None:
+            return
+        t_next = float(self.tick + 1) / self.config.rate_hz
+        arrivals = [Arrival(r, p, r) for r, p in zip(batch.release_s, batch.commands, strict=True)]
+        self.plant.run_until(t_next, arrivals)
+        self.publish_status_if_mode_changed()
+        self.tick += 1
+        self._begin_tick()
+
+    def _check_batch(self, payload: bytes) -> CommandBatch | None:
+        try:
+            batch = decode(payload, expected=CommandBatch)
+        except DecodeError:
+            self.batches_invalid += 1
+            return None
+        if batch.seq != self.tick:
+            self.batches_other_seq += 1
+            return None
+        rate = self.config.rate_hz
+        t_k, t_next = float(self.tick) / rate, float(self.tick + 1) / rate
+        if abs(batch.t_s - t_k) > TIME_TOL_S or any(r >= t_next for r in batch.release_s):
+            self.batches_invalid += 1
+            return None
+        return batch
+
+    def lockstep_stall(self) -> str:
+        """What the lockstep loop was waiting for, for its timeout message."""
+        t_k = self.tick / self.config.rate_hz
+        return (
+            f"lockstep: no command batch for tick {self.tick} (t = {t_k:.3f} s) (ignored so far: "
+            f"{self.batches_other_seq} with another seq, {self.batches_invalid} invalid)"
+        )
+
+    # --- realtime --------------------------------------------------------------------------
+
+    def arrivals(self, inbox: Inbox, first: Sample | None, t_s: float) -> list[Arrival]:
+        """``first`` and every command waiting (up to MAX_DRAIN), arriving at plant time ``t_s``,
+        aged by the clock's wall time."""
+        out = [] if first is None else [Arrival(t_s, first.payload, self.clock.wall_s())]
+        while len(out) < MAX_DRAIN and (s := inbox.get_nowait()) is not None:
+            out.append(Arrival(t_s, s.payload, self.clock.wall_s()))
+        return out
+
+    # --- control ---------------------------------------------------------------------------
+
+    def serve(self, queries: Queries) -> None:
+        """Answer every waiting ``plant/control`` request."""
+        while (query := queries.try_recv()) is not None:
+            self.queries += 1
+            reply = self.control(query.payload)
+            if isinstance(reply, str):
+                query.reply_err(reply)
+            else:
+                query.reply(reply)
+            self.publish_status_if_mode_changed()
+
+    def control(self, payload: bytes | None) -> bytes | str:
+        """Apply one PlantControl; the encoded PlantStatus after it, or a one-line error."""
+        if payload is None:
+            return "plant/control: the query needs a plant_control payload"
+        try:
+            req = decode(payload, expected=PlantControl)
+        except DecodeError as exc:
+            return " ".join(f"plant/control: {exc}".split())[:MAX_REASON]
+        if req.op == "rearm":
+            self.plant.rearm()
+        elif req.op == "hold" and self.plant.gate.mode != "HOLD":
+            self.plant.request_hold("hold requested on plant/control")
+        return encode(self.status())
+
+    # --- stopping --------------------------------------------------------------------------
+
+    def stop(self, reason: str) -> None:
+        """Hold the arm where it is and publish the final PlantStatus (mode STOPPED)."""
+        self.plant.request_hold(f"stopped: {reason}")
+        self.stopped = True
+        self.publish_status()
+
+    def report(self, exit_reason: str, wall_s: float, cpu_s: float) -> dict[str, object]:
+        """The final status fields plus the loop's own counters, for ``--report``."""
+        st = self.status()
+        out: dict[str, object] = {"mode": st.mode, "hold_reason": st.hold_reason}
+        out.update({name: getattr(st, name) for name in PlantStatus.COUNTERS})
+        out.update(
+            last_applied_seq=st.last_applied_seq,
+            t_s=float(self.plant.t_s),
+            physics_overruns=self.physics_overruns,
+            max_lag_s=float(self.max_lag_s),
+            states_published=self.state_seq,
+            statuses_published=self.status_seq,
+            queries=self.queries,
+            batches_other_seq=self.batches_other_seq,
+            batches_invalid=self.batches_invalid,
+            exit_reason=exit_reason,
+            wall_time_s=wall_s,
+            cpu_time_s=cpu_s,
+        )
+        return out
+
+
+def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
+    """Follow ``node.clock`` with the physics until the duration ends (or forever).
+
+    Event-driven: the loop blocks until the next command arrives or the next state or status is
+    due, then integrates the physics (on its fixed grid) up to the present and delivers the
+    command at that instant. The clock's t = 0 is plant time 0: start it just before calling.
+    """
+    plant, clock, cfg = node.plant, node.clock, node.config
+    end = math.inf if cfg.duration_s is None else cfg.duration_s
+    states = Schedule(cfg.rate_hz)
+    states.due(plant.t_s)
+    node.publish_state(plant.t_s)
+    while plant.t_s < end - TIME_TOL_S and not node.done:
+        due = min(states.next_s, node._statuses.next_s, end)
+        first = inbox.get(max(due - clock.now_s(), 0.0))
+        now = min(clock.now_s(), end)
+        plant.run_until(now, node.arrivals(inbox, first, now))
+        node.serve(queries)
+        node.publish_status_if_mode_changed()
+        if first is None and (lag := now - due) > OVERRUN_S:
+            node.physics_overruns += 1
+            node.max_lag_s = max(node.max_lag_s, lag)
+        if states.due(plant.t_s):
+            node.publish_state(plant.t_s)
+        if node._statuses.due(plant.t_s):
+            node.publish_status()
+    if node.end_reason is None:
+        node.end_reason = "duration"
+
+
+def run_lockstep(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
+    """Lockstep over a real transport: wait for a state subscriber, then tick on each batch.
+
+    Raises:
+        LockstepTimeoutError: no subscriber of ``state/raw``, or no batch for a tick, in time.
+    """
+    clock, timeout_s = node.clock, node.config.lockstep_timeout_s
+    deadline = clock.now_s() + timeout_s
+    # The first state must not be lost: it is the only message that starts the lockstep chain.
+    while node.transport.subscriber_count(node.keys.state_raw) == 0:
+        node.serve(queries)
+        if clock.now_s() > deadline:
+            raise LockstepTimeoutError(
+                f"lockstep: nobody subscribed to {node.keys.state_raw} within {timeout_s:g} s"
+            )
+        clock.sleep_until(clock.now_s() + POLL_S)
+    node.start_lockstep()
+    serve_lockstep(
+        node.on_sample,
+        lambda: node.done,
+        inbox,
+        clock,
+        timeout_s,
+        serve=lambda: node.serve(queries),
+        stalled=lambda: LockstepTimeoutError(node.lockstep_stall()),
+        started=True,
+    )
+
+
+__all__ = [
+    "LockstepTimeoutError",
+    "PlantLoopConfig",
+    "PlantNode",
+    "Schedule",
+    "run_lockstep",
+    "run_realtime",
+]

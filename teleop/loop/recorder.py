@@ -1,0 +1,105 @@
+"""The one trace recorder: the operator's ticks, and the link's ground truth joined to them.
+
+The operator records what it knows at each tick (the state it used, q_R, the commanded torque,
+D̂, its compute time, and which command and state the tick sent and used). The true delay is the
+link's knowledge: :func:`join_truth` fills ``delay_true_s`` from the base delays the link gave
+each message by ``seq`` (:meth:`teleop.loop.link.LinkNode.truth`, or the ``truth`` lists of the
+link's report): the command path's d(t) of the tick's command plus the state path's d(t) of the
+state it used. With no state impairment that is exactly the command path's d(t_k).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+
+import numpy as np
+
+from teleop.messages import JointState
+from teleop.robot.arm import NQ
+from teleop.trace import RunTrace
+
+
+class TraceRecorder:
+    """Accumulates the operator's ticks."""
+
+    def __init__(self) -> None:
+        self._t: list[float] = []
+        self._vec: dict[str, list[np.ndarray]] = {k: [] for k in ("q", "qd", "q_ref", "cmd", "app")}
+        self._d_hat: list[float] = []
+        self._cpu: list[float] = []
+        self.command_seq: list[int] = []
+        self.state_seq: list[int] = []
+
+    def add(
+        self,
+        t_s: float,
+        state: JointState,
+        q_ref: np.ndarray,
+        tau_cmd: np.ndarray,
+        delay_estimate_s: float,
+        compute_time_s: float,
+        command_seq: int,
+    ) -> None:
+        """One tick: the state it used, what it commanded, and the command's ``seq``."""
+        self._t.append(t_s)
+        v = self._vec
+        v["q"].append(state.q)
+        v["qd"].append(state.qd)
+        v["q_ref"].append(q_ref)
+        v["cmd"].append(tau_cmd)
+        v["app"].append(state.tau_applied)
+        self._d_hat.append(delay_estimate_s)
+        self._cpu.append(compute_time_s)
+        self.command_seq.append(command_seq)
+        self.state_seq.append(state.seq)
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def trace(self) -> RunTrace:
+        """The ticks so far; ``delay_true_s`` is NaN until :func:`join_truth` fills it."""
+
+        def mat(key: str) -> np.ndarray:
+            return np.array(self._vec[key], dtype=float).reshape(-1, NQ)
+
+        n = len(self._t)
+        return RunTrace(
+            t_s=np.array(self._t, dtype=float),
+            q=mat("q"),
+            qd=mat("qd"),
+            q_ref=mat("q_ref"),
+            tau_cmd=mat("cmd"),
+            tau_applied=mat("app"),
+            delay_estimate_s=np.array(self._d_hat, dtype=float),
+            delay_true_s=np.full(n, np.nan),
+            compute_time_s=np.array(self._cpu, dtype=float),
+        )
+
+
+def join_truth(
+    trace: RunTrace,
+    command_seq: list[int],
+    state_seq: list[int],
+    command_truth: Mapping[int, float],
+    state_truth: Mapping[int, float],
+) -> RunTrace:
+    """``trace`` with ``delay_true_s`` = command-path d(t) + state-path d(t), joined by seq.
+
+    A tick whose command or state the link never saw (a link restarted mid-run) gets NaN.
+    """
+    nan = float("nan")
+    truth = np.array(
+        [
+            command_truth.get(c, nan) + state_truth.get(s, nan)
+            for c, s in zip(command_seq, state_seq, strict=True)
+        ],
+        dtype=float,
+    )
+    return replace(trace, delay_true_s=truth)
+
+
+def truth_from_report(link_report: Mapping, channel: str) -> dict[int, float]:
+    """seq -> base delay from a link report's ``channels.<channel>.truth`` lists ({} if absent)."""
+    node = link_report.get("channels", {}).get(channel, {}).get("truth", {})
+    return dict(zip(node.get("seq", []), node.get("base_delay_s", []), strict=True))
