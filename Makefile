@@ -28,7 +28,7 @@ experiments: $(STAMP)
 	$(BIN)/teleop experiment paper-fixed --out $(OUT)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -118,7 +118,7 @@ def pick_and_place(lead_in_s: float = 0.0) -> JointTrajectory:
     """The default 6-s pick-and-place: home, pre-grasp, grasp, transfer, place, home.
 
     Poses keep the shoulder pitch moderate and the elbow bent (forearm down), so the
-    feedforward torque stays well under the effort limits (findings.md §4); see
+    feedforward torque stays well under the effort limits (docs/numerics.md); see
     ``tests/test_trajectory.py`` for the measured peaks.
     """
     # Columns: s0, s1, e0, e1, w0, w1, w2 [rad]. The forearm roll w0 and the wrist roll w2 stay

@@ -3,41 +3,25 @@
 Usage::
 
     with Procs() as procs:
-        plant = procs.start("plant", "--listen", "tcp/127.0.0.1:7701", ...)
+        plant = procs.start("plant", "--listen", f"tcp/127.0.0.1:{free_port()}", ...)
         ...
         procs.stop(plant)             # SIGINT, then wait; returns the exit code
 
-Every process is started as ``python -m teleop.cli <args>`` from the venv's interpreter, with its
-stdout/stderr captured to files under a temporary folder (``proc.log_text()`` reads them). At
-exit every process still running gets SIGINT, then SIGKILL after a timeout, so no test leaves an
-orphan behind.
+A thin layer over :class:`teleop.supervisor.Supervisor`, the one ``teleop demo`` uses: every
+process is ``python -m teleop.cli <args>`` with its output in a log file under a temporary
+folder, and every process still running at the end of the block gets SIGINT, then SIGKILL.
 """
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from teleop.supervisor import Child, StopTimeoutError, Supervisor
 
-class Proc:
-    """One started process."""
-
-    def __init__(self, name: str, popen: subprocess.Popen, log: Path) -> None:
-        self.name = name
-        self.popen = popen
-        self.log = log
-
-    def log_text(self) -> str:
-        """What the process printed so far (stdout and stderr interleaved)."""
-        return self.log.read_text(errors="replace") if self.log.exists() else ""
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
+Proc = Child
 
 
 class Procs:
@@ -45,50 +29,29 @@ class Procs:
 
     def __init__(self, env: dict[str, str] | None = None) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="teleop-procs-"))
-        self.procs: list[Proc] = []
-        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.sup = Supervisor(self.dir, env=env)
 
     def __enter__(self) -> Procs:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for p in self.procs:
-            if p.alive():
-                self.stop(p, timeout_s=10.0)
+        self.sup.stop_all(timeout_s=10.0)
 
     def start(self, *args: str, name: str | None = None) -> Proc:
         """Start ``teleop <args>``."""
-        name = name or f"{args[0]}-{len(self.procs)}"
-        log = self.dir / f"{name}.log"
-        fh = open(log, "wb")  # noqa: SIM115 - kept open for the child's lifetime
-        popen = subprocess.Popen(
-            [sys.executable, "-m", "teleop.cli", *args],
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=self.env,
-        )
-        proc = Proc(name, popen, log)
-        self.procs.append(proc)
-        return proc
+        name = name or f"{args[0]}-{len(self.sup.children)}"
+        return self.sup.start(name, args)
 
     def stop(self, proc: Proc, timeout_s: float = 10.0, sig: int = signal.SIGINT) -> int:
-        """Send ``sig`` (SIGINT by default), wait; SIGKILL if it does not exit in time."""
-        if proc.alive():
-            proc.popen.send_signal(sig)
-            try:
-                proc.popen.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.popen.kill()
-                proc.popen.wait()
-                msg = f"{proc.name} did not exit in {timeout_s} s of {sig}"
-                raise AssertionError(msg) from None
-        return proc.popen.returncode
+        """Send ``sig`` (SIGINT by default), wait; AssertionError if it had to be killed."""
+        try:
+            return self.sup.stop(proc.name, timeout_s, sig)
+        except StopTimeoutError as exc:
+            raise AssertionError(str(exc)) from None
 
     def kill(self, proc: Proc) -> None:
         """SIGKILL (a crash) and reap."""
-        proc.popen.kill()
-        proc.popen.wait()
+        self.sup.kill(proc.name)
 
 
 def wait_until(predicate, timeout_s: float, poll_s: float = 0.02, what: str = "condition"):

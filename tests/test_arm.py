@@ -22,7 +22,7 @@ def test_reduced_model_is_the_right_arm(arm):
 
 
 def test_urdf_limits_and_damping(arm):
-    # prior_art.md "Baxter facts" and api_notes.md §3.3
+    # The URDF's right-arm limits and damping (docs/numerics.md)
     np.testing.assert_array_equal(arm.effort_limit_Nm, [50, 50, 50, 50, 15, 15, 15])
     np.testing.assert_array_equal(arm.velocity_limit_rad_s, [1.5] * 4 + [4.0] * 3)
     np.testing.assert_allclose(arm.damping_Nms_per_rad, 0.7)
@@ -62,7 +62,7 @@ def test_mass_matrix_symmetric_positive_definite(arm):
 
 
 def test_gravity_exceeds_s1_limit_stretched_out(arm):
-    # api_notes.md §3.3: right_s1 needs ≈ 56 N·m at the neutral pose, over its 50 N·m limit.
+    # right_s1 needs ≈ 56 N·m at the neutral pose, over its 50 N·m limit.
     assert abs(arm.gravity(np.zeros(7))[1]) == pytest.approx(56.4, abs=0.2)
 
 

@@ -4,7 +4,8 @@
 converges and tracks, and its recording reads back; (c) a runtime delay ramp set with
 ``teleop link set`` is followed by D̂, and a step larger than max_gap sends the plant to HOLD,
 which a re-arm leaves; (d) killing the operator sends the plant to HOLD near the latched pose,
-and a restarted operator resumes after re-arm. Ports 7850-7899.
+and a restarted operator resumes after re-arm. Each test takes a block of free ports
+(``tests/ports.py``).
 """
 
 from __future__ import annotations
@@ -17,12 +18,10 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from ports import free_block
 from procs import Procs, wait_until
 
-from teleop.experiment.closed_loop import run
-from teleop.experiment.reference import reference_for
-from teleop.experiment.scenario import preset
-from teleop.experiment.trace import RunTrace
+from teleop.trace import RunTrace
 from teleop.messages import (
     ControllerTelemetry,
     JointState,
@@ -36,61 +35,84 @@ from teleop.transport.zenoh_io import ZenohConfig, open_session
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 KEYS = Keys()
+DEMO_PORTS = 4  # teleop demo --base-port B listens on B..B+3
+TRIO_PORTS = 10  # start_trio: B..B+2 for the processes, B+3 for a restarted operator, B+9 watcher
+WAIT_S = 60.0  # generous deadline for events on a loaded machine; waits end as soon as they occur
 
 
 def ep(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
-def demo(tmp_path, *args: str, port: int) -> subprocess.CompletedProcess:
+def demo(tmp_path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "teleop.cli", "demo", *args, "--out", str(tmp_path),
-         "--base-port", str(port)],
+         "--base-port", str(free_block(DEMO_PORTS))],
         capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("name, port", [("paper-under", 7850), ("paper-over", 7855)])
-def test_a_lockstep_demo_reproduces_the_in_process_run_exactly(tmp_path, arm, name, port):
-    out = demo(tmp_path, name, "--clock", "lockstep", "--no-figures", port=port)
+#: Impairments on both paths at once (the acceptance case of "one loop for every clock"): a
+#: ramp with jitter and loss on the command path, a measurement delay on the state path.
+BOTH_PATHS = (
+    "--duration", "4", "--initial-estimate", "0.3",
+    "--link-set", "ramp_to_s=0.6", "--link-set", "ramp_duration_s=2",
+    "--link-set", "jitter=uniform", "--link-set", "jitter_half_width_s=0.01",
+    "--link-set", "loss=bernoulli", "--link-set", "loss_p=0.03",
+    "--state-link-set", "delay_s=0.05",
+)  # fmt: skip
+
+
+def experiment(tmp_path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "teleop.cli", "experiment", *args, "--out", str(tmp_path),
+         "--no-recording", "--no-figures"],
+        capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+
+
+def assert_same_trace(a: RunTrace, b: RunTrace) -> None:
+    """Every column but the compute time identical, bit for bit (NaN where NaN)."""
+    assert len(a) == len(b) > 0
+    for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "delay_estimate_s",
+                  "delay_true_s"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+
+
+@pytest.mark.parametrize(
+    ("name", "args"), [("custom", BOTH_PATHS), ("paper-under", ("paper-under",))],
+    ids=["both-paths-impaired", "paper-under"],
+)  # fmt: skip
+def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path, name, args):
+    exp = experiment(tmp_path / "exp", *args)
+    assert exp.returncode == 0, exp.stderr
+    out = demo(tmp_path / "demo", *args, "--clock", "lockstep", "--no-figures", "--name", "run")
     assert out.returncode == 0, out.stderr + out.stdout
-    got = RunTrace.read_csv(tmp_path / f"{name}-lockstep" / "timeseries.csv")
-    scenario = preset(name)[0]
-    ref = run(arm, scenario, reference_for(scenario)).trace
-    for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "delay_estimate_s"):
-        np.testing.assert_array_equal(getattr(got, field), getattr(ref, field), err_msg=field)
-    metrics = json.loads((tmp_path / f"{name}-lockstep" / "metrics.json").read_text())
-    assert metrics["plant"]["applied"] == metrics["plant"]["received"] > 0
-    assert metrics["link"]["channels"]["command"]["dropped"] == 0
-
-
-def test_a_lockstep_reproduces_in_process_runs_with_jitter_and_loss(tmp_path, arm):
-    """The same impairment model, seeded alike, in the link process and in process."""
-    from dataclasses import replace
-
-    impair = ("jitter=uniform", "jitter_half_width_s=0.02", "loss=bernoulli", "loss_p=0.05")
-    flags = [x for item in impair for x in ("--link-set", item)]
-    out = demo(tmp_path, "paper-under", "--clock", "lockstep", "--no-figures", *flags,
-               port=7864)  # fmt: skip
-    assert out.returncode == 0, out.stderr + out.stdout
-    got = RunTrace.read_csv(tmp_path / "paper-under-lockstep" / "timeseries.csv")
-    scenario = replace(preset("paper-under")[0], link_settings=impair)
-    ref = run(arm, scenario, reference_for(scenario)).trace
-    for field in ("t_s", "q", "qd", "tau_cmd", "tau_applied", "delay_estimate_s"):
-        np.testing.assert_array_equal(getattr(got, field), getattr(ref, field), err_msg=field)
-    link = json.loads((tmp_path / "paper-under-lockstep" / "metrics.json").read_text())["link"]
-    assert link["channels"]["command"]["dropped"] > 10  # the loss really happened
+    got = RunTrace.read_csv(tmp_path / "demo" / "run" / "timeseries.csv")
+    want = RunTrace.read_csv(tmp_path / "exp" / name / "timeseries.csv")
+    assert_same_trace(got, want)
+    metrics = json.loads((tmp_path / "demo" / "run" / "metrics.json").read_text())
+    plant, cmd = metrics["plant"], metrics["link"]["channels"]["command"]
+    assert plant["received"] == cmd["delivered"] + metrics["link"]["channels"]["command"].get(
+        "duplicated", 0
+    )
+    if name == "custom":
+        assert cmd["dropped"] > 0  # the loss really happened, in both runs alike
+        assert np.nanmax(got.delay_true_s) == pytest.approx(0.6 + 0.05)  # ramp end + state delay
+    else:
+        assert plant["applied"] == plant["received"] > 0 and cmd["dropped"] == 0
 
 
 def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
-    from teleop.viz.readback import entity_paths, has_blueprint, scalar_series
+    from teleop.recording.readback import entity_paths, has_blueprint, scalar_series
 
-    out = demo(tmp_path, "paper-under", port=7860)
+    out = demo(tmp_path, "paper-under")
     assert out.returncode == 0, out.stderr + out.stdout
     run_dir = tmp_path / "paper-under-realtime"
     m = json.loads((run_dir / "metrics.json").read_text())
-    d_eff = m["delay_effective_s"]
+    d_eff = m["delay_realized_mean_s"]
     assert d_eff is not None and abs(d_eff - 0.9) < 0.005
+    assert m["delay_true_s"] == 0.9  # the link's base delay, joined by seq
     assert abs(m["delay_final_s"] - d_eff) <= 0.01
     assert m["rms_error_last3s_rad"] <= 0.02
     assert not m["diverged"]
@@ -148,12 +170,12 @@ def start_trio(procs: Procs, port: int, delay: float, operator_args: list[str],
 
 
 def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
-    port = 7870
+    port = free_block(TRIO_PORTS)
     with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
         watcher = Watcher(session)
         start_trio(procs, port, 0.4, ["--delay", "0.4", "--initial-estimate", "0.4",
                                       "--repeat", "3"])  # fmt: skip
-        wait_until(lambda: len(watcher.telemetry) > 300, 30, what="3 s of operator ticks")
+        wait_until(lambda: len(watcher.telemetry) > 300, WAIT_S, what="3 s of operator ticks")
         link_set = [sys.executable, "-m", "teleop.cli", "link", "set", "ramp_to_s=0.7",
                     "ramp_duration_s=3", "--connect", ep(port + 1)]  # fmt: skip
         out = subprocess.run(link_set, capture_output=True, text=True, timeout=30)
@@ -172,20 +194,20 @@ def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
         step = [sys.executable, "-m", "teleop.cli", "link", "set", "delay_s=1.2",
                 "--connect", ep(port + 1)]  # fmt: skip
         assert subprocess.run(step, capture_output=True, timeout=30).returncode == 0
-        status = wait_until(lambda: (st := watcher.plant("status")).mode == "HOLD" and st, 5,
-                            what="HOLD")  # fmt: skip
+        status = wait_until(lambda: (st := watcher.plant("status")).mode == "HOLD" and st,
+                            WAIT_S, what="HOLD")  # fmt: skip
         assert "watchdog" in status.hold_reason
         time.sleep(1.5)  # the delayed commands arrive again: late packets never leave HOLD
         held = watcher.plant("status")
         assert held.mode == "HOLD" and held.held > 0
         assert watcher.plant("rearm").mode in ("INIT", "ACTIVE")
-        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", 3, what="ACTIVE again")
+        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", WAIT_S, what="ACTIVE again")
         st = watcher.plant("status")
         assert st.received == st.applied + st.stale + st.out_of_order + st.invalid + st.held
 
 
 def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes():
-    port = 7880
+    port = free_block(TRIO_PORTS)
     with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
         watcher = Watcher(session)
         _, _, operator = start_trio(
@@ -196,11 +218,11 @@ def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes()
             plant_args=["--rate", "500"],
         )
         # Kill when the commands in flight aim at t + D̂ = 2.1 s: mid-segment, the arm at speed.
-        wait_until(lambda: watcher.telemetry and watcher.telemetry[-1].t_s >= 1.8, 30,
+        wait_until(lambda: watcher.telemetry and watcher.telemetry[-1].t_s >= 1.8, WAIT_S,
                    what="1.8 s of operator time")  # fmt: skip
         procs.kill(operator)
         hold = wait_until(
-            lambda: next((s for s in watcher.states if s.mode == "HOLD"), None), 5, what="HOLD"
+            lambda: next((s for s in watcher.states if s.mode == "HOLD"), None), WAIT_S, what="HOLD"
         )
         before = [s for s in watcher.states if s.seq < hold.seq]
         last_cmd = before[-1].last_cmd_seq
@@ -218,10 +240,10 @@ def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes()
         procs.start("operator", "--delay", "0.3", "--initial-estimate", "0.3", "--listen",
                     ep(port + 3), "--connect", ep(port), "--connect", ep(port + 1),
                     "--connect", ep(port + 9), name="operator2")  # fmt: skip
-        wait_until(lambda: len(watcher.telemetry) > n_tel + 50, 20, what="restarted operator")
+        wait_until(lambda: len(watcher.telemetry) > n_tel + 50, WAIT_S, what="restarted operator")
         assert watcher.plant("status").mode == "HOLD"  # its commands are held until re-arm
         watcher.plant("rearm")
-        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", 3, what="ACTIVE")
+        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", WAIT_S, what="ACTIVE")
         applied = watcher.plant("status").applied
         time.sleep(1.0)
         st = watcher.plant("status")
@@ -230,7 +252,7 @@ def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes()
 
 def test_f_reordering_link_never_makes_the_plant_apply_out_of_order():
     """Jitter larger than the command period with reordering on: the plant drops the late ones."""
-    port = 7890
+    port = free_block(TRIO_PORTS)
     with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
         watcher = Watcher(session)
         procs.start("plant", "--listen", ep(port), "--max-gap", "0.5", "--connect",
@@ -238,10 +260,10 @@ def test_f_reordering_link_never_makes_the_plant_apply_out_of_order():
         procs.start("link", "--listen", ep(port + 1), "--connect", ep(port), "--set",
                     "delay_s=0.2", "--set", "jitter=normal", "--set", "jitter_std_s=0.02",
                     "--set", "reorder=true", "--seed", "7", name="link")  # fmt: skip
-        procs.start("operator", "--delay", "0.2", "--initial-estimate", "0.2", "--no-adapt",
+        procs.start("operator", "--delay", "0.2", "--initial-estimate", "0.2", "--controller", "fixed",
                     "--listen", ep(port + 2), "--connect", ep(port), "--connect", ep(port + 1),
                     "--connect", ep(port + 9), name="operator")  # fmt: skip
-        wait_until(lambda: len(watcher.telemetry) > 300, 30, what="3 s of operator ticks")
+        wait_until(lambda: len(watcher.telemetry) > 300, WAIT_S, what="3 s of operator ticks")
         st = watcher.plant("status")
         assert st.out_of_order > 10  # reordering really happened, and was rejected
         assert st.received == st.applied + st.stale + st.out_of_order + st.invalid + st.held
@@ -269,11 +291,11 @@ def _processes_mentioning(text: str) -> list[int]:
 def test_demo_interrupted_stops_every_process(tmp_path, sig):
     import signal
 
-    port = 7894 if sig == "SIGINT" else 7898
+    port = free_block(DEMO_PORTS)
     with Procs() as procs:
         d = procs.start("demo", "--out", str(tmp_path), "--base-port", str(port), name="demo")
         marker = f"127.0.0.1:{port + 3}"  # the operator's endpoint: every child mentions it...
-        wait_until(lambda: _processes_mentioning(f"--listen tcp/{marker}"), 60,
+        wait_until(lambda: _processes_mentioning(f"--listen tcp/{marker}"), WAIT_S,
                    what="the operator to start")  # fmt: skip
         time.sleep(1.0)
         assert procs.stop(d, timeout_s=30, sig=getattr(signal, sig)) == 130

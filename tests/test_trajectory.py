@@ -61,7 +61,7 @@ def test_default_pick_and_place_is_feasible_with_margin(arm):
         q, qd, qdd = traj.sample(t)
         tau.append(arm.mass_matrix(q) @ qdd + arm.nonlinear_effects(q, qd))
         vel.append(qd)
-    # findings.md §4: "comfortably under": at most 70 % of the effort and 80 % of the speed limit
+    # Comfortably under the limits: at most 70 % of the effort and 80 % of the speed limit
     assert np.all(np.max(np.abs(tau), axis=0) <= 0.7 * arm.effort_limit_Nm)
     assert np.all(np.max(np.abs(vel), axis=0) <= 0.8 * arm.velocity_limit_rad_s)
     assert traj.duration_s == pytest.approx(6.0)

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from teleop.clock import ClockMode
-from teleop.commands.scenario_flags import add_scenario_flags, scenarios_from_args
+from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.errors import ConfigError
 
 

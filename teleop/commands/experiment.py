@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from teleop.commands.scenario_flags import add_scenario_flags, scenarios_from_args
+from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -145,7 +145,7 @@ class DelayAdaptiveController:
         trajectory: The reference; its lead-in should equal the initial estimate (§VII).
         config: Controller parameters.
         initial_u: The input in force before the first command (the gravity-holding torque at
-            the initial pose, the same signal the plant holds, findings.md §7), (7,), [N·m].
+            the initial pose, the same signal the plant holds; docs/numerics.md), (7,), [N·m].
     """
 
     def __init__(

@@ -6,7 +6,7 @@ the estimate descends the gradient of J = ½ |X_P(1, t, D̂) − X(t)|², (25).
 
 With a held input the shifted signal is piecewise constant, so U̇_P in (26)-(29) is a sum of
 impulses at the shifted command instants s_j = t_j + D̂ with weights ΔU_j = U_j − U_{j−1}. Each
-impulse makes ∂X_P/∂D̂ jump by −[0; M(q_P(s_j))⁻¹ ΔU_j] (findings.md §3). Three ways to get
+impulse makes ∂X_P/∂D̂ jump by −[0; M(q_P(s_j))⁻¹ ΔU_j] (docs/numerics.md). Three ways to get
 ∂X_P/∂D̂(1, t, D̂), selectable:
 
 - ``identity``: Φ0 ≈ I in (29) (the paper's choice): the sum of those jumps, unpropagated;

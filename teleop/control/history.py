@@ -2,8 +2,8 @@
 
 The predictor (18) and the replay (21) both integrate the arm under this signal shifted by the
 delay estimate, U(s − D̂); the actuator holds each command the same way, so predictor, replay and
-plant agree exactly when D̂ = D (findings.md §2-3). Before the first command the signal is the
-initial input (the gravity-holding torque at the initial pose, findings.md §7).
+plant agree exactly when D̂ = D (docs/numerics.md). Before the first command the signal is the
+initial input (the gravity-holding torque at the initial pose; docs/numerics.md).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ def predict(
     Under the estimate D̂ = ``horizon_s`` the inputs that reach the arm during [t, t + D̂] are the
     commands sent during [t − D̂, t), i.e. the held signal s ↦ U(s − D̂). Each held interval is
     integrated with its own input; a D̂ that is not a multiple of the command period gives a
-    partial first interval (findings.md §2). Integrating X rather than Z is equivalent, since
+    partial first interval (docs/numerics.md). Integrating X rather than Z is equivalent, since
     Z(t + D̂) = X(t + D̂) − X_R(t + D̂) and X_R is known in advance (Assumption 4).
 
     Args:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop.clock import ClockMode
-from teleop.commands.scenario_flags import link_set_words, scenario_argv
+from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.errors import ConfigError
 from teleop.experiment.scenario import Scenario
 

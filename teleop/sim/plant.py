@@ -6,7 +6,7 @@ Used unchanged by the in-process experiment and by the plant-server process; onl
 Holding (INIT and HOLD): τ = G(q_l) + K_p (q_l − q) − K_d q̇, clamped to the effort limits, with
 q_l the latched pose (the initial pose in INIT, the pose at the instant of latching in HOLD),
 evaluated at every physics step. At rest at q_l it is exactly the gravity-holding torque, the
-input history both the plant and the controller assume before t = 0 (findings.md §7).
+input history both the plant and the controller assume before t = 0 (docs/numerics.md).
 """
 
 from __future__ import annotations
