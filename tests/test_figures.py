@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 
 from teleop.errors import ConfigError
 from teleop.experiment import figures
-from teleop.experiment.trace import RunTrace
+from teleop.trace import RunTrace
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 LIMIT_NM = np.array([50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0])  # Baxter's effort limits

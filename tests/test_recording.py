@@ -9,26 +9,23 @@ import pytest
 import rerun as rr
 
 from teleop.errors import ConfigError, TeleopError
-from teleop.experiment.trace import RunTrace
-from teleop.viz import (
+from teleop.recording import (
     ArmVisual,
-    TickBuffer,
     close_stream,
     dashboard,
     entity_paths,
     has_blueprint,
-    log_styles,
-    log_tick,
     open_stream,
     paths,
     scalar_series,
-    send_trace,
-    set_tick_time,
+    send_series,
+    set_timelines,
     trace_series,
     write_run_recording,
 )
-from teleop.viz.readback import component_series
-from teleop.viz.recording import decimate
+from teleop.recording.readback import component_series
+from teleop.recording.streams import decimate
+from teleop.trace import RunTrace
 
 DT_S = 1e-3
 N = 1500  # 1.5 s at 1 kHz: long enough for several arm frames, short enough to stay fast
@@ -70,7 +67,7 @@ def trace():
 
 @pytest.fixture(scope="module")
 def run_rrd(tmp_path_factory, trace, arm, visual):
-    path = tmp_path_factory.mktemp("viz") / "run.rrd"
+    path = tmp_path_factory.mktemp("recording") / "run.rrd"
     return write_run_recording(
         path, trace, arm, recording_id="run-test", visual=visual, properties={"delay_s": 0.1}
     )
@@ -159,7 +156,7 @@ def test_right_hand_moves_left_hand_does_not(tmp_path, visual):
     rec = open_stream("teleop-test", "poses", save_path=path)
     visual.log_static(rec)
     for k, q in enumerate((q_a, q_b)):
-        set_tick_time(rec, float(k))
+        set_timelines(rec, float(k))
         visual.log_pose(rec, q)
     close_stream(rec)
 
@@ -186,7 +183,7 @@ def test_send_poses_equals_log_pose(tmp_path, visual):
     close_stream(rec)
     rec = open_stream("teleop-test", "live", save_path=live)
     for t, q in zip(t_s, Q, strict=True):
-        set_tick_time(rec, t)
+        set_timelines(rec, t)
         visual.log_pose(rec, q)
     close_stream(rec)
     for component in ("Transform3D:translation", "Transform3D:mat3x3"):
@@ -195,50 +192,35 @@ def test_send_poses_equals_log_pose(tmp_path, visual):
         assert np.array_equal(tb, tl) and np.array_equal(vb, vl)
 
 
-def test_live_logging_matches_bulk(tmp_path, arm):
-    """log_tick, TickBuffer and send_trace store the same values at the same times."""
-    tr = synthetic_trace(120, seed=3)
-    out = {}
-    for mode in ("bulk", "tick", "buffer"):
-        path = out[mode] = tmp_path / f"{mode}.rrd"
-        rec = open_stream("teleop-test", mode, save_path=path)
-        log_styles(rec, arm.joint_names)
-        if mode == "bulk":
-            send_trace(rec, tr)
-        elif mode == "tick":
-            for k in range(len(tr)):
-                log_tick(
-                    rec,
-                    tr.t_s[k],
-                    tr.q[k],
-                    tr.q_ref[k],
-                    tr.tau_cmd[k],
-                    tr.tau_applied[k],
-                    tr.delay_estimate_s[k],
-                    tr.delay_true_s[k],
-                )
-        else:
-            buf = TickBuffer(arm.joint_names, capacity=50)
-            for k in range(len(tr)):
-                row = (tr.q[k], tr.q_ref[k], tr.tau_cmd[k], tr.tau_applied[k])
-                if buf.append(tr.t_s[k], *row, tr.delay_estimate_s[k], tr.delay_true_s[k]):
-                    buf.flush(rec)
-            buf.flush(rec)
-        close_stream(rec)
-    for entity in paths.tick_entities(arm.joint_names):
-        _, ref = scalar_series(out["bulk"], entity)
-        for mode in ("tick", "buffer"):
-            _, got = scalar_series(out[mode], entity)
-            assert np.array_equal(got, ref), (mode, entity)
-            assert np.array_equal(stored_ns(out[mode], entity), stored_ns(out["bulk"], entity))
+def test_live_timelines_match_bulk(tmp_path):
+    """set_timelines + rec.log stores the times send_series stores, on both timelines."""
+    rng = np.random.default_rng(3)
+    t_s = np.cumsum(rng.uniform(1e-4, 3e-3, 120))  # off any ns grid: rounding must agree
+    wall_s = 1.7e9 + t_s
+    values = rng.normal(size=120)
+    bulk, live = tmp_path / "bulk.rrd", tmp_path / "live.rrd"
+    rec = open_stream("teleop-test", "bulk", save_path=bulk)
+    send_series(rec, t_s, {paths.DELAY_ESTIMATE: values}, wall_time_s=wall_s)
+    close_stream(rec)
+    rec = open_stream("teleop-test", "live", save_path=live)
+    for k in range(len(t_s)):
+        set_timelines(rec, t_s[k], wall_s[k])
+        rec.log(paths.DELAY_ESTIMATE, rr.Scalars(values[k]))
+    close_stream(rec)
+    for timeline in (paths.SIM_TIME, paths.WALL_TIME):
+        tb, vb = component_series(bulk, paths.DELAY_ESTIMATE, "Scalars:scalars", timeline)
+        tl, vl = component_series(live, paths.DELAY_ESTIMATE, "Scalars:scalars", timeline)
+        assert np.array_equal(tl, tb), timeline
+        assert np.array_equal(vl, vb) and np.array_equal(vb[:, 0], values)
+    assert np.array_equal(stored_ns(live, paths.DELAY_ESTIMATE), np.round(t_s * 1e9))
 
 
 def test_two_recordings_coexist(tmp_path):
     a = open_stream("teleop-test", "rec-a", save_path=tmp_path / "a.rrd")
     b = open_stream("teleop-test", "rec-b", save_path=tmp_path / "b.rrd")
     for k in range(5):
-        set_tick_time(a, k * 0.1)
-        set_tick_time(b, k * 0.1)
+        set_timelines(a, k * 0.1)
+        set_timelines(b, k * 0.1)
         a.log(paths.DELAY_ESTIMATE, rr.Scalars(float(k)))
         b.log(paths.DELAY_TRUE, rr.Scalars(-float(k)))
     close_stream(a)

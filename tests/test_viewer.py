@@ -1,12 +1,15 @@
-"""``teleop viewer``: a real viewer process over real Zenoh records what was published, exactly.
+"""The viewer process: a real viewer over real Zenoh records what was published, exactly.
 
 A test session publishes a short synthetic lockstep-style run (states, controller and link
-telemetry, plant status, a link change, commands, batches and garbage) to a viewer process,
-then stops it with a signal and reads the .rrd back.
+telemetry, plant status, a link change, commands, batches and garbage) to a viewer process
+(``python -m teleop_viewer``), waits until the viewer's own counters in its growing .rrd show
+every sample received, stops it with a signal and reads the .rrd back. The loop, the columns,
+the timelines and the flags are also tested in-process.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import signal
@@ -14,12 +17,19 @@ import subprocess
 import sys
 import time
 import urllib.request
+import warnings
+from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 import zenoh
-from procs import Procs, wait_until
+from ports import free_ports
+from procs import wait_until
+from rerun.chunk import RrdReader
 
+from teleop.errors import ConfigError
 from teleop.messages import (
     CommandBatch,
     ControllerTelemetry,
@@ -31,12 +41,27 @@ from teleop.messages import (
     TorqueCommand,
     encode,
 )
+from teleop.recording import (
+    close_stream,
+    entity_paths,
+    has_blueprint,
+    open_stream,
+    paths,
+    scalar_series,
+    send_series,
+)
+from teleop.recording.readback import component_series
+from teleop.recording.streams import decimate
 from teleop.robot import ARM_JOINTS
+from teleop.transport.base import Sample
+from teleop.transport.memory import MemoryInbox
 from teleop.transport.zenoh_io import ZenohConfig, open_session, wait_for_liveliness
-from teleop.viewer import FrameGate, TimeMapper
-from teleop.viz import entity_paths, has_blueprint, paths, scalar_series
-from teleop.viz.readback import component_series
-from teleop.viz.recording import decimate
+from teleop_viewer.columns import ScalarColumns
+from teleop_viewer.config import LoopConfig, ViewerConfig
+from teleop_viewer.loop import run_loop
+from teleop_viewer.main import config_from_args, register, run_command
+from teleop_viewer.sink import RECEIVED, ViewerSink
+from teleop_viewer.timelines import FrameGate, TimeMapper
 
 RATE_HZ = 100.0
 N_TICKS = 200  # 2 s of simulated time: 40 arm frames at 20 Hz
@@ -50,7 +75,7 @@ GARBAGE = {  # key suffix -> payloads that are not messages
 }
 PREFIX = "test/viewer"
 MOVING = "right_wrist_0"  # a geometry that moves with the right arm
-WEB_PORT, GRPC_PORT = 7846, 7847  # Rerun's ports for --serve, inside the test's port range
+START_S = 60.0  # generous: the viewer loads the Baxter meshes (2-3 s on an idle machine)
 
 
 def tick_t(k: int) -> float:
@@ -79,9 +104,14 @@ def mode_at(k: int) -> str:
     return "INIT" if k < 5 else ("ACTIVE" if k < HOLD_TICK else "HOLD")
 
 
-def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) -> None:
-    """Publish the run as the plant, link and operator would, plus duplicates and garbage."""
+def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) -> Counter:
+    """Publish the run as the plant, link and operator would, plus duplicates and garbage.
+
+    Returns:
+        Key suffix -> samples published there.
+    """
     pubs: dict[str, zenoh.Publisher] = {}
+    published: Counter = Counter()
 
     def put(suffix: str, payload: bytes) -> None:
         if suffix not in pubs:
@@ -89,6 +119,7 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
                 f"{keys.prefix}/{suffix}", congestion_control=zenoh.CongestionControl.BLOCK
             )
         pubs[suffix].put(payload)
+        published[suffix] += 1
 
     for k in range(len(run["t"])):
         t, wall = run["t"][k], WALL0 + run["t"][k]
@@ -135,7 +166,7 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
                     channel="command",
                     msg_seq=k,
                     fate="dropped" if dropped else "delivered",
-                    configured_delay_s=run["d_true"][k],
+                    chosen_delay_s=run["d_true"][k],
                     realized_delay_s=realized,
                 )
             ),
@@ -146,7 +177,7 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
                 channel="command",
                 msg_seq=k,
                 fate="duplicate",
-                configured_delay_s=9.0,
+                chosen_delay_s=9.0,
                 realized_delay_s=9.0,
             )
             put("telemetry/link", encode(extra))
@@ -174,6 +205,76 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
                     put(suffix, payload)
         if k % 10 == 0:
             time.sleep(0.005)  # paced: a burst is not what is being tested
+    return published
+
+
+class Viewer:
+    """One ``python -m teleop_viewer`` process, its output captured to a file; always stopped.
+
+    Use as a context manager: on exit a process still running gets SIGINT, then SIGKILL.
+    """
+
+    def __init__(self, log: Path, *args: str) -> None:
+        self.log = log
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        with open(log, "wb") as out:  # the child keeps its own copy of the descriptor
+            self.popen = subprocess.Popen(
+                [sys.executable, "-m", "teleop_viewer", *args],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
+
+    def __enter__(self) -> Viewer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.popen.poll() is None:  # the test ended early: no verdict on how it stops
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+
+    def log_text(self) -> str:
+        """What the process printed so far (stdout and stderr interleaved)."""
+        return self.log.read_text(errors="replace") if self.log.exists() else ""
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
+        """Send ``sig``, wait for the exit code; SIGKILL and AssertionError if it hangs."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+                raise AssertionError(f"viewer did not exit in {timeout_s} s of {sig}") from None
+        return self.popen.returncode
+
+
+def received_so_far(path: Path) -> dict[str, int]:
+    """The viewer's latest ``/viewer/received/<key>`` counts in its .rrd, still being written."""
+    if not path.exists():
+        return {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no footer yet: the reader scans the whole file
+        try:
+            chunks = list(RrdReader(str(path)).stream())
+        except RuntimeError:  # the last message is still half-written
+            return {}
+    counts: dict[str, int] = {}
+    for chunk in chunks:
+        if not chunk.entity_path.startswith(RECEIVED + "/"):
+            continue
+        key = chunk.entity_path[len(RECEIVED) + 1 :]
+        batch = chunk.to_record_batch()
+        column = next(n for n in batch.schema.names if n.endswith("Scalars:scalars"))
+        top = max(float(row[0]) for row in batch.column(column).to_numpy(zero_copy_only=False))
+        counts[key] = max(counts.get(key, 0), int(top))
+    return counts
 
 
 def text_series(path, entity: str) -> list[str]:
@@ -188,40 +289,44 @@ def last(path, entity: str) -> float:
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """Run a viewer (lockstep clock, saving and serving), publish the run, SIGINT it."""
-    out = tmp_path_factory.mktemp("viewer") / "live.rrd"
-    endpoint = "tcp/127.0.0.1:7801"
+    folder = tmp_path_factory.mktemp("viewer")
+    out = folder / "live.rrd"
+    zenoh_port, web_port, grpc_port = free_ports(3)
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     keys = Keys(PREFIX)
     run = synthetic_run()
-    with Procs() as procs:
-        viewer = procs.start(
-            "viewer",
-            "--listen",
-            endpoint,
-            "--prefix",
-            PREFIX,
-            "--clock",
-            "lockstep",
-            "--save",
-            str(out),
-            "--recording-id",
-            "viewer-test",
-            "--serve",
-            "--web-port",
-            str(WEB_PORT),
-            "--grpc-port",
-            str(GRPC_PORT),
-        )
+    # fmt: off
+    args = ("--listen", endpoint, "--prefix", PREFIX, "--clock", "lockstep", "--save", str(out),
+            "--recording-id", "viewer-test", "--serve", "--web-port", str(web_port),
+            "--grpc-port", str(grpc_port))
+    # fmt: on
+    with Viewer(folder / "viewer.log", *args) as viewer:
         with open_session(ZenohConfig(connect=(endpoint,))) as session:
-            wait_for_liveliness(session, [keys.viewer_alive], timeout_s=15.0)
-            with urllib.request.urlopen(f"http://127.0.0.1:{WEB_PORT}/", timeout=5) as page:
+            wait_for_liveliness(session, [keys.viewer_alive], timeout_s=START_S)
+            with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=30) as page:
                 web_status = page.status
-            publish_run(session, keys, run)
-            time.sleep(1.0)  # let the viewer drain its queue
+            published = publish_run(session, keys, run)
+            # The viewer logs its counters after the rows they count: all counted, all logged.
+            wait_until(
+                lambda: received_so_far(out) == published,
+                START_S,
+                poll_s=0.2,
+                what=f"the viewer's counters to reach {dict(published)}",
+            )
         t0 = time.monotonic()
-        code = procs.stop(viewer, timeout_s=15.0)
+        code = viewer.stop(timeout_s=30.0)
         stop_s = time.monotonic() - t0
         log = viewer.log_text()
-    return {"path": out, "run": run, "code": code, "log": log, "web": web_status, "stop_s": stop_s}
+    return {
+        "path": out,
+        "run": run,
+        "code": code,
+        "log": log,
+        "web": web_status,
+        "stop_s": stop_s,
+        "web_port": web_port,
+        "grpc_port": grpc_port,
+    }
 
 
 @pytest.mark.integration
@@ -235,7 +340,8 @@ def test_viewer_exits_cleanly_and_says_where_the_file_is(recorded):
 @pytest.mark.integration
 def test_serve_prints_a_working_url(recorded):
     assert recorded["web"] == 200
-    url = f"http://127.0.0.1:{WEB_PORT}/?url=rerun+http://127.0.0.1:{GRPC_PORT}/proxy"
+    web, grpc = recorded["web_port"], recorded["grpc_port"]
+    url = f"http://127.0.0.1:{web}/?url=rerun+http://127.0.0.1:{grpc}/proxy"
     assert url in recorded["log"]
 
 
@@ -348,13 +454,18 @@ def test_duration_and_sigterm_stop_cleanly(tmp_path):
     """Without the 3D arm (fast start): --duration ends by itself, SIGTERM ends the other."""
     timed, termed = tmp_path / "timed.rrd", tmp_path / "termed.rrd"
     common = ("--arm-rate", "0", "--prefix", PREFIX)
-    with Procs() as procs:
-        a = procs.start("viewer", "--listen", "tcp/127.0.0.1:7802", "--save", str(timed),
-                        "--duration", "1.0", *common)  # fmt: skip
-        b = procs.start("viewer", "--listen", "tcp/127.0.0.1:7803", "--save", str(termed), *common)
-        wait_until(lambda: "recording" in b.log_text(), 15.0, what="viewer ready")
-        assert procs.stop(b, timeout_s=10.0, sig=signal.SIGTERM) == 0, b.log_text()
-        assert a.popen.wait(timeout=15.0) == 0, a.log_text()
+    port_a, port_b = free_ports(2)
+    # fmt: off
+    with (
+        Viewer(tmp_path / "a.log", "--listen", f"tcp/127.0.0.1:{port_a}", "--save", str(timed),
+               "--duration", "1.0", *common) as a,
+        Viewer(tmp_path / "b.log", "--listen", f"tcp/127.0.0.1:{port_b}", "--save", str(termed),
+               *common) as b,
+    ):
+        # fmt: on
+        wait_until(lambda: "recording" in b.log_text(), START_S, what="viewer ready")
+        assert b.stop(sig=signal.SIGTERM) == 0, b.log_text()
+        assert a.popen.wait(timeout=START_S) == 0, a.log_text()
     for path in (timed, termed):
         assert has_blueprint(path)  # a footer and a layout: the file was closed properly
 
@@ -363,14 +474,15 @@ def test_spawn_without_display_is_one_line_and_fast(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     t0 = time.monotonic()
     out = subprocess.run(
-        [sys.executable, "-m", "teleop.cli", "viewer", "--spawn", "--save", str(tmp_path / "x")],
+        [sys.executable, "-m", "teleop_viewer", "--spawn", "--save", str(tmp_path / "x")],
         capture_output=True,
         text=True,
         env=env,
-        timeout=30,
+        timeout=60,
     )
     assert out.returncode != 0
-    assert time.monotonic() - t0 < 5.0
+    # Before loading the meshes (2-3 s) or the SDK's 11 s wait for a viewer that never starts.
+    assert time.monotonic() - t0 < 10.0
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "display" in lines[0], out.stderr
     assert not (tmp_path / "x").exists()
@@ -378,14 +490,165 @@ def test_spawn_without_display_is_one_line_and_fast(tmp_path):
 
 def test_help():
     out = subprocess.run(
-        [sys.executable, "-m", "teleop.cli", "viewer", "--help"],
+        [sys.executable, "-m", "teleop_viewer", "--help"],
         capture_output=True,
         text=True,
-        timeout=30,
+        timeout=60,
     )
     assert out.returncode == 0
     for flag in ("--save", "--serve", "--spawn", "--clock", "--arm-rate", "--duration"):
         assert flag in out.stdout
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    """``teleop viewer <argv>`` through :func:`register`, as the ``teleop`` CLI parses it."""
+    root = argparse.ArgumentParser()
+    register(root.add_subparsers(dest="command", required=True))
+    return root.parse_args(["viewer", *argv])
+
+
+def test_register_adds_viewer_with_the_config_defaults():
+    args = parse()
+    assert args.func is run_command
+    assert config_from_args(args) == ViewerConfig()  # every default written once, in config
+    set_ = config_from_args(parse("--clock", "lockstep", "--arm-rate", "0", "--duration", "2"))
+    assert set_ == ViewerConfig(clock="lockstep", arm_rate_hz=0.0, loop=LoopConfig(duration_s=2.0))
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (("--web-port", "0"), "--web-port"),
+        (("--grpc-port", "70000"), "--grpc-port"),
+        (("--arm-rate", "nan"), "--arm-rate"),
+        (("--arm-rate", "-1"), "--arm-rate"),
+        (("--duration", "nan"), "--duration"),
+        (("--duration", "0"), "--duration"),
+        (("--serve", "--spawn"), "--viewer-port"),  # both on the default port 9876
+        (("--recording-id", ""), "--recording-id"),
+    ],
+)
+def test_bad_flags_name_the_flag(argv, flag):
+    with pytest.raises(ConfigError) as err:
+        config_from_args(parse(*argv))
+    assert err.value.field == flag
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"flush_interval_s": 0.0},
+        {"poll_interval_s": float("nan")},
+        {"counters_interval_s": float("inf")},
+        {"max_drain": 0},
+        {"queue_capacity": 1.5},
+    ],
+)
+def test_loop_config_rejects_bad_values(bad):
+    with pytest.raises(ConfigError) as err:
+        LoopConfig(**bad)
+    assert err.value.field == next(iter(bad))
+
+
+class SteppingClock:
+    """A clock that moves ``step_s`` forward at every reading (the loop cannot stall it)."""
+
+    def __init__(self, step_s: float) -> None:
+        self.step_s = step_s
+        self.t_s = 0.0
+
+    def now_s(self) -> float:
+        self.t_s += self.step_s
+        return self.t_s
+
+    def wall_s(self) -> float:
+        return 1000.0 + self.t_s
+
+    def sleep_until(self, t_s: float) -> None:
+        raise AssertionError("the loop waits on its inbox, never on the clock")
+
+
+class RecordingSink:
+    """Remembers what the loop gave it, and when."""
+
+    def __init__(self, clock: SteppingClock) -> None:
+        self.clock = clock
+        self.samples: list[tuple[str, bytes]] = []
+        self.flushes: list[tuple[float, bool]] = []  # (clock time, counters)
+
+    def on_sample(self, key: str, payload: bytes) -> None:
+        self.samples.append((key, payload))
+
+    def flush(self, wall_now_s: float, *, counters: bool = True) -> int:
+        assert wall_now_s == self.clock.wall_s()
+        self.flushes.append((self.clock.t_s, counters))
+        return 0
+
+
+def test_loop_feeds_every_sample_in_order_and_flushes_on_its_timers():
+    inbox = MemoryInbox()
+    sent = [(f"{PREFIX}/k{i % 3}", bytes([i])) for i in range(25)]
+    for key, payload in sent:
+        inbox.put(Sample(key, payload, 0.0))
+    clock = SteppingClock(step_s=0.003)
+    sink = RecordingSink(clock)
+    config = LoopConfig(duration_s=1.0, flush_interval_s=0.1, counters_interval_s=0.35, max_drain=4)
+    assert run_loop(inbox, sink, config, clock) == len(sent)
+    assert sink.samples == sent
+    assert 1.0 <= clock.t_s < 1.0 + 10 * clock.step_s  # returned once the duration was up
+    times = np.array([t for t, _ in sink.flushes])
+    assert np.all(np.diff(times) >= config.flush_interval_s)
+    assert len(times) >= 9  # one per 0.1 s of the 1 s run, at most a reading late each time
+    counted = np.array([t for t, counters in sink.flushes if counters])
+    assert counted[0] >= config.counters_interval_s
+    assert np.all(np.diff(counted) >= config.counters_interval_s) and len(counted) >= 2
+
+
+def stored_column(path: Path, entity: str, timeline: str) -> tuple[np.ndarray, np.ndarray]:
+    """Raw times (ns) and values of ``entity``'s scalars on ``timeline``."""
+    t, v = component_series(path, entity, "Scalars:scalars", timeline)
+    return t.astype(np.int64), v[:, 0]
+
+
+def scalar_metadata(path: Path, entity: str) -> dict[bytes, bytes]:
+    """The Arrow field metadata (the component descriptor) of ``entity``'s stored scalars."""
+    store = RrdReader(str(path)).store()
+    for chunk in store.stream().filter(content=entity, components="Scalars:scalars"):
+        if chunk.entity_path == entity:
+            schema = chunk.to_record_batch().schema
+            name = next(n for n in schema.names if n.endswith("Scalars:scalars"))
+            return dict(schema.field(name).metadata)
+    raise KeyError(entity)
+
+
+def test_scalar_columns_store_what_send_columns_stores(tmp_path):
+    """Rows buffered and flushed in several batches read back as one ``send_columns`` call."""
+    rng = np.random.default_rng(5)
+    n, entities = 40, [paths.DELAY_ESTIMATE, paths.LINK_DROPPED, paths.error(ARM_JOINTS[2])]
+    t_s = np.cumsum(rng.uniform(1e-4, 3e-3, n))  # off any ns grid: rounding must agree
+    wall_s = 1.7e9 + t_s + rng.uniform(0, 1e-3, n)
+    values = rng.normal(size=(n, len(entities)))
+    bulk, cols = tmp_path / "bulk.rrd", tmp_path / "columns.rrd"
+    rec = open_stream("teleop-test", "bulk", save_path=bulk)
+    send_series(rec, t_s, dict(zip(entities, values.T, strict=True)), wall_time_s=wall_s)
+    close_stream(rec)
+    rec = open_stream("teleop-test", "columns", save_path=cols)
+    buf = ScalarColumns(entities, capacity=7)  # 40 rows: 5 full flushes and a partial one
+    sent = 0
+    for k in range(n):
+        if buf.full:
+            sent += buf.flush(rec)
+        buf.row(t_s[k], wall_s[k])[:] = values[k]
+    sent += buf.flush(rec)
+    close_stream(rec)
+    assert sent == n and len(buf) == 0
+    for entity in entities:
+        for timeline in (paths.SIM_TIME, paths.WALL_TIME):
+            tb, vb = stored_column(bulk, entity, timeline)
+            tc, vc = stored_column(cols, entity, timeline)
+            assert np.array_equal(tc, tb) and np.array_equal(vc, vb), (entity, timeline)
+        assert scalar_metadata(cols, entity) == scalar_metadata(bulk, entity)
+    np.testing.assert_array_equal(stored_column(cols, entities[0], paths.SIM_TIME)[1], values[:, 0])
 
 
 def _telemetry(t_s: float, wall_s: float) -> ControllerTelemetry:
@@ -437,12 +700,6 @@ def test_frame_gate_keeps_what_decimate_keeps(seed):
 
 def test_sink_counts_messages_it_never_saw_from_seq_gaps():
     """A slow viewer drops the oldest samples (ring channel); the gaps are counted, not hidden."""
-    import rerun as rr
-
-    from teleop.messages import Keys, PlantStatus, encode
-    from teleop.viewer.sink import ViewerSink
-    from teleop.viewer.timelines import TimeMapper
-
     rec = rr.RecordingStream("teleop-test", recording_id="gaps")
     rec.memory_recording()
     keys = Keys()

@@ -1,6 +1,6 @@
 """The whole Baxter in 3D: Pinocchio visual geometry logged as Rerun meshes and primitives.
 
-Rerun's URDF importer cannot read most Baxter COLLADA meshes (api_notes §2.5), so the visual
+Rerun's URDF importer cannot read most Baxter COLLADA meshes, so the visual
 geometry is loaded with Pinocchio, logged once as static ``Mesh3D``/``Boxes3D``/
 ``Cylinders3D``/``Ellipsoids3D``, and moved with one ``Transform3D`` (the world pose of the
 geometry) per entity. Only the geometries carried by the right arm move, so only they are
@@ -15,9 +15,9 @@ import numpy as np
 import pinocchio as pin
 import rerun as rr
 
+from teleop.recording import arrow_log, paths
 from teleop.robot.arm import ArmModel
 from teleop.robot.urdf import package_share_dir
-from teleop.viz import fastlog, paths
 
 
 @dataclass(frozen=True)
@@ -174,14 +174,14 @@ class ArmVisual:
         """
         placements = self.placements(q7)
         moving = [placements[g.index] for g in self.moving]
-        translations = fastlog.translation_array(np.array([m.translation for m in moving]))
-        rotations = fastlog.mat3x3_array(np.array([m.rotation for m in moving]))
+        translations = arrow_log.translation_array(np.array([m.translation for m in moving]))
+        rotations = arrow_log.mat3x3_array(np.array([m.rotation for m in moving]))
         for i, g in enumerate(self.moving):
             rec.log(
                 g.entity,
                 [
-                    fastlog.described(translations.slice(i, 1), fastlog.TRANSLATION),
-                    fastlog.described(rotations.slice(i, 1), fastlog.MAT3X3),
+                    arrow_log.described(translations.slice(i, 1), arrow_log.TRANSLATION),
+                    arrow_log.described(rotations.slice(i, 1), arrow_log.MAT3X3),
                 ],
             )
 

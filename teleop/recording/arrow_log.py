@@ -1,16 +1,20 @@
-"""Low-overhead ``rec.log`` of ready Arrow arrays, for the per-tick and per-frame paths.
+"""Ready Arrow arrays for Rerun: fast ``rec.log`` calls, and scalar columns for record batches.
 
 Building an archetype (``rr.Scalars``, ``rr.Transform3D``) costs 10-60 µs of Python per call;
 handing ``rec.log`` an Arrow array with the archetype's own component descriptor stores the
-same data (same descriptor, same Arrow type) for about 20 µs. Only the public
-``rr.DescribedComponentBatch`` / ``rr.ComponentBatchLike`` interface is used.
+same data (same descriptor, same Arrow type) for about 20 µs. Only public SDK interfaces are
+used: ``rr.DescribedComponentBatch`` / ``rr.ComponentBatchLike`` for ``rec.log``, and for
+``rec.send_record_batch`` the field metadata the SDK itself gives a ``Scalars`` column.
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pyarrow as pa
 import rerun as rr
+from rerun.chunk import Chunk
 
 SCALAR = rr.Scalars.descriptor_scalars()
 TRANSLATION = rr.Transform3D.descriptor_translation()
@@ -52,3 +56,28 @@ def mat3x3_array(rotations: np.ndarray) -> pa.Array:
     """Rotation matrices, shape (M, 3, 3), as ``Transform3D:mat3x3`` rows (column-major)."""
     col_major = np.ascontiguousarray(np.swapaxes(rotations, 1, 2), dtype=np.float32)
     return pa.FixedSizeListArray.from_arrays(col_major.reshape(-1), type=pa.list_(_F32, 9))
+
+
+@functools.cache
+def _scalar_metadata() -> dict[bytes, bytes]:
+    # Read off a one-row chunk built by the SDK, so that the descriptor (archetype, component,
+    # component type: what makes the viewer plot the column) is the SDK's, never re-typed here.
+    chunk = Chunk.from_columns("/", [], rr.Scalars.columns(scalars=[0.0]))
+    return dict(chunk.to_record_batch().schema.field(SCALAR.component).metadata)
+
+
+def scalar_field(entity: str) -> pa.Field:
+    """The field of ``entity``'s scalars in a record batch for ``rec.send_record_batch``.
+
+    The field is named ``<entity>:Scalars:scalars``, the column-name convention from which
+    ``send_record_batch`` takes the entity path, and carries the descriptor metadata that
+    ``send_columns(entity, ..., rr.Scalars.columns(...))`` would store. Pass the time columns
+    with ``index=[...]``.
+
+    Args:
+        entity: Entity path, e.g. ``/joints/right_s0/q``.
+
+    Returns:
+        A float64 field.
+    """
+    return pa.field(f"{entity}:{SCALAR.component}", pa.float64(), metadata=_scalar_metadata())

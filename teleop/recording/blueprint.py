@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import rerun.blueprint as rrb
 
-from teleop.viz import paths
+from teleop.recording import paths
 
 
 def joint_views(joint_names: Sequence[str]) -> list[rrb.TimeSeriesView]:

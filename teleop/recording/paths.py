@@ -26,8 +26,6 @@ Timelines: ``sim_time`` (a duration, simulated seconds) on everything temporal, 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 SIM_TIME = "sim_time"
@@ -94,14 +92,6 @@ def plant_counter(name: str) -> str:
 def geometry(name: str) -> str:
     """Entity of one Baxter visual geometry object, e.g. ``/world/baxter/right_wrist_0``."""
     return f"{BAXTER}/{name}"
-
-
-def tick_entities(joint_names: Sequence[str]) -> list[str]:
-    """Every per-tick scalar entity, in the order :func:`teleop.viz.traces.tick_series` uses."""
-    out: list[str] = []
-    for path_of in (joint_q, joint_q_ref, error, torque_commanded, torque_applied):
-        out += [path_of(j) for j in joint_names]
-    return [*out, DELAY_ESTIMATE, DELAY_TRUE]
 
 
 def sim_time_ns(t_s: np.ndarray | float) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Reading a saved .rrd back with ``rerun.chunk.RrdReader`` (no DataFusion needed).
 
-The file must have its footer (every writer in :mod:`teleop.viz.recording` closes its stream).
+The file must have its footer (every writer in :mod:`teleop.recording.streams` closes its stream).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from rerun.chunk import RrdReader
 
-from teleop.viz import paths
+from teleop.recording import paths
 
 SCALARS_COMPONENT = "Scalars:scalars"
 

@@ -18,12 +18,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from teleop.errors import ConfigError, TeleopError
-from teleop.experiment.trace import RunTrace
+from teleop.recording.arm3d import ArmVisual
+from teleop.recording.blueprint import dashboard
+from teleop.recording.styles import log_styles
+from teleop.recording.traces import send_trace
 from teleop.robot.arm import ArmModel
-from teleop.viz.arm3d import ArmVisual
-from teleop.viz.blueprint import dashboard
-from teleop.viz.styles import log_styles
-from teleop.viz.traces import send_trace
+from teleop.trace import RunTrace
 
 DEFAULT_APP_ID = "teleop"
 
@@ -78,7 +78,7 @@ def open_stream(
     Raises:
         ConfigError: if no sink is chosen, or ``serve`` and ``spawn`` share a port.
         TeleopError: if ``spawn`` is asked for with no display (the viewer would die and the
-            SDK would block about 11 s, then drop all data; api_notes §2.2).
+            SDK would block about 11 s, then drop all data).
     """
     if save_path is None and not serve and not spawn and connect_url is None:
         raise ConfigError("sinks", None, "choose save_path, serve, spawn or connect_url")

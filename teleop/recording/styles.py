@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import rerun as rr
 
-from teleop.viz import paths
+from teleop.recording import paths
 
 # Tableau-10 colours, one per joint (RGB, 0-255).
 JOINT_COLORS: tuple[tuple[int, int, int], ...] = (
@@ -37,7 +37,7 @@ def joint_color(index: int) -> tuple[int, int, int]:
 
 
 def series_styles(joint_names: Sequence[str]) -> dict[str, rr.SeriesLines]:
-    """The style of every scalar entity of the convention in :mod:`teleop.viz.paths`.
+    """The style of every scalar entity of the convention in :mod:`teleop.recording.paths`.
 
     Args:
         joint_names: Arm joint names, in order.

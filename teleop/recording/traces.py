@@ -1,6 +1,6 @@
 """Bulk logging of a whole run: one column per entity with ``send_columns``.
 
-Every scalar goes to its own entity (see :mod:`teleop.viz.paths`), so one view per joint can
+Every scalar goes to its own entity (see :mod:`teleop.recording.paths`), so one view per joint can
 show q against q_R. A 7-s run at 1 kHz (38 entities x 7000 rows) sends in about 13 ms.
 """
 
@@ -11,9 +11,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import rerun as rr
 
-from teleop.experiment.trace import RunTrace
+from teleop.recording import paths
 from teleop.robot.arm import ARM_JOINTS
-from teleop.viz import paths
+from teleop.trace import RunTrace
 
 
 def tick_series(
@@ -39,7 +39,8 @@ def tick_series(
         delay_true_s: True delay, shape (...), in [s].
 
     Returns:
-        Entity path -> values of shape (...), in :func:`paths.tick_entities` order.
+        Entity path -> values of shape (...): q, q_R, error, commanded and applied torque per
+        joint, then D̂ and the true delay.
     """
     q, q_ref = np.asarray(q, dtype=float), np.asarray(q_ref, dtype=float)
     err = q - q_ref

@@ -1,24 +1,15 @@
-"""``teleop viewer``: a pure sink that streams everything under the prefix to Rerun.
+"""The viewer process: a pure sink that records everything under the prefix to Rerun.
 
-* :mod:`teleop.viewer.sink`: decoded messages -> Rerun logging calls (recording injected).
-* :mod:`teleop.viewer.timelines`: message stamps -> ``sim_time`` / ``wall``; arm decimation.
-* :mod:`teleop.viewer.columns`: buffered scalar columns (one ``send_record_batch`` per flush).
-* :mod:`teleop.viewer.process`: the loop over the Zenoh subscriber, and the process's run.
+Lives in the repository's ``viewer/`` folder and is imported as ``teleop_viewer``. Run it as
+``teleop viewer`` or ``python -m teleop_viewer``. The Rerun side (entity paths, styles, layout,
+3D arm, .rrd files) is the library's :mod:`teleop.recording`, shared with ``teleop experiment``.
+
+* :mod:`teleop_viewer.config`: the frozen settings (:class:`~teleop_viewer.config.ViewerConfig`,
+  :class:`~teleop_viewer.config.LoopConfig`).
+* :mod:`teleop_viewer.loop`: the loop over an injected subscription and clock.
+* :mod:`teleop_viewer.sink`: decoded messages -> Rerun logging calls (recording injected).
+* :mod:`teleop_viewer.timelines`: message stamps -> ``sim_time`` / ``wall``; arm decimation.
+* :mod:`teleop_viewer.columns`: buffered scalar columns (one ``send_record_batch`` per flush).
+* :mod:`teleop_viewer.subscription`: the Zenoh ring-channel subscription and liveliness token.
+* :mod:`teleop_viewer.main`: the flags, the session and the recording opened and closed; signals.
 """
-
-from teleop.viewer.columns import ScalarColumns
-from teleop.viewer.process import LoopConfig, ViewerOptions, run_loop, run_viewer
-from teleop.viewer.sink import ViewerSink
-from teleop.viewer.timelines import CLOCKS, FrameGate, TimeMapper
-
-__all__ = [
-    "CLOCKS",
-    "FrameGate",
-    "LoopConfig",
-    "ScalarColumns",
-    "TimeMapper",
-    "ViewerOptions",
-    "ViewerSink",
-    "run_loop",
-    "run_viewer",
-]

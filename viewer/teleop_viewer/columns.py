@@ -1,10 +1,11 @@
 """Buffered scalar columns: many rows of a few entities, sent in one ``send_record_batch``.
 
-:class:`teleop.viz.TickBuffer` batches a whole controller tick that shares one time stamp. The
-viewer receives each message type on its own clock (states, telemetry and link records arrive
-at different times), so it keeps one :class:`ScalarColumns` per message type: each row is one
-message, with its ``sim_time`` and ``wall`` stamps and one value per entity. Appending costs a
-few µs; a flush costs well under 1 ms for a handful of entities, whatever the row count.
+The viewer receives each message type on its own clock (states, telemetry and link records
+arrive at different times), so it keeps one :class:`ScalarColumns` per message type: each row is
+one message, with its ``sim_time`` and ``wall`` stamps and one value per entity. Appending costs
+a few µs; a flush costs well under 1 ms for a handful of entities, whatever the row count (one
+``rec.log`` per entity and row would cost 15-30 µs each). The stored chunks are those
+``send_columns`` would store: the same Scalars descriptor, times to the nanosecond.
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from teleop.viz import paths
-from teleop.viz.live import _index_field, _scalar_field
+from teleop.recording import paths
+from teleop.recording.arrow_log import scalar_field
+
+_INDEX = [paths.SIM_TIME, paths.WALL_TIME]  # the batch's time columns, named for send_record_batch
 
 
 class ScalarColumns:
@@ -47,11 +50,11 @@ class ScalarColumns:
         self._sim_ns = np.empty(self.capacity, dtype=np.int64)
         self._wall_ns = np.empty(self.capacity, dtype=np.int64)
         self._rows = 0
-        fields = [
-            _index_field(paths.SIM_TIME, pa.duration("ns")),
-            _index_field(paths.WALL_TIME, pa.timestamp("ns")),
+        times = [
+            pa.field(paths.SIM_TIME, pa.duration("ns")),
+            pa.field(paths.WALL_TIME, pa.timestamp("ns")),
         ]
-        self._schema = pa.schema(fields + [_scalar_field(e) for e in self.entities])
+        self._schema = pa.schema(times + [scalar_field(e) for e in self.entities])
 
     def __len__(self) -> int:
         return self._rows
@@ -100,6 +103,6 @@ class ScalarColumns:
         # may read it after the next rows have overwritten the buffer (seen with 1 entity).
         block = self._values[:n].T.copy()
         cols += [pa.array(block[i]) for i in range(block.shape[0])]
-        rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=self._schema))
+        rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=self._schema), index=_INDEX)
         self._rows = 0
         return n

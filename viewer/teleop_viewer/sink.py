@@ -2,7 +2,7 @@
 
 :class:`ViewerSink` takes ``(key, payload)`` pairs, decodes them with
 :func:`teleop.messages.decode` and logs them to an injected ``rr.RecordingStream`` on the
-entities of :mod:`teleop.viz.paths`:
+entities of :mod:`teleop.recording.paths`:
 
     JointState (state/raw)        /joints/<j>/q, /torque/applied/<j>, 3D arm, /plant/mode
     ControllerTelemetry           /joints/<j>/q_ref, /torque/commanded/<j>, /errors/<j>,
@@ -21,7 +21,7 @@ The state reaches the bus twice (``state/raw`` from the plant, ``state`` forward
 only ``state/raw``, the plant's truth, is logged, unless no ``state/raw`` has been seen.
 Commands and lockstep batches are counted, not logged (the telemetry carries what they hold).
 
-The high-rate streams go through :class:`~teleop.viewer.columns.ScalarColumns` (a few µs per
+The high-rate streams go through :class:`~teleop_viewer.columns.ScalarColumns` (a few µs per
 message); the caller calls :meth:`ViewerSink.flush` every ~0.1 s. Nothing the sink receives can
 make it raise: undecodable payloads are counted per key.
 """
@@ -45,13 +45,13 @@ from teleop.messages import (
     PlantStatus,
     decode,
 )
+from teleop.recording import paths
+from teleop.recording.arm3d import ArmVisual
+from teleop.recording.live import log_plant_counters, log_plant_mode, set_timelines
+from teleop.recording.styles import log_styles
 from teleop.robot.arm import ARM_JOINTS
-from teleop.viewer.columns import ScalarColumns
-from teleop.viewer.timelines import FrameGate, TimeMapper
-from teleop.viz import paths
-from teleop.viz.arm3d import ArmVisual
-from teleop.viz.live import log_plant_counters, log_plant_mode
-from teleop.viz.styles import log_styles
+from teleop_viewer.columns import ScalarColumns
+from teleop_viewer.timelines import FrameGate, TimeMapper
 
 LINK_CHANGES = "/link/changes"
 """TextLog of every impairment change the link announces on ``link/changes``."""
@@ -221,7 +221,7 @@ class ViewerSink:
         elif isinstance(msg, PlantStatus):
             self._on_plant_status(msg)
         elif isinstance(msg, LinkControl) and suffix == LINK_CHANGES_KEY:
-            self._set_time(*self.times.stamp(msg))
+            set_timelines(self.rec, *self.times.stamp(msg))
             self.rec.log(LINK_CHANGES, rr.TextLog(settings_text(msg), level="INFO"))
         elif isinstance(msg, CommandBatch):
             self.duplicates += 1  # the commands it carries show up in the controller telemetry
@@ -245,10 +245,10 @@ class ViewerSink:
         self._q_seq[slot] = msg.seq
         self._q_latest = self._q_ring[slot]
         if msg.mode != self._mode:
-            self._set_time(sim_s, wall_s)
+            set_timelines(self.rec, sim_s, wall_s)
             self._log_mode(msg.mode, "")
         if self._frames is not None and self._frames.due(sim_s):
-            self._set_time(sim_s, wall_s)
+            set_timelines(self.rec, sim_s, wall_s)
             self.visual.log_pose(self.rec, msg.q)  # type: ignore[union-attr]
 
     def _on_controller(self, msg: ControllerTelemetry) -> None:
@@ -296,7 +296,7 @@ class ViewerSink:
         if self._link.full:
             self._link.flush(self.rec)
         row = self._link.row(sim_s, wall_s)
-        row[0] = msg.configured_delay_s
+        row[0] = msg.chosen_delay_s
         row[1] = self._delivered
         row[2] = self._dropped
         if msg.realized_delay_s is not None:
@@ -305,7 +305,7 @@ class ViewerSink:
             self._realized.row(sim_s, wall_s)[0] = msg.realized_delay_s
 
     def _on_plant_status(self, msg: PlantStatus) -> None:
-        self._set_time(*self.times.stamp(msg))
+        set_timelines(self.rec, *self.times.stamp(msg))
         log_plant_counters(self.rec, {name: getattr(msg, name) for name in msg.COUNTERS})
         # The state reports a change first; the status may add why (a HOLD's reason).
         if msg.mode != self._mode or (msg.hold_reason and msg.hold_reason != self._reason):
@@ -315,10 +315,6 @@ class ViewerSink:
         self._mode, self._reason = mode, reason
         text = f"{mode}: {reason}" if reason else mode
         log_plant_mode(self.rec, text, level=_MODE_LEVEL.get(mode, "INFO"))
-
-    def _set_time(self, sim_s: float, wall_s: float) -> None:
-        self.rec.set_time(paths.SIM_TIME, duration=np.timedelta64(round(sim_s * 1e9), "ns"))
-        self.rec.set_time(paths.WALL_TIME, timestamp=wall_s)
 
     # -- flushing ---------------------------------------------------------------------------
 
@@ -345,7 +341,7 @@ class ViewerSink:
                 if logged.get(suffix) == n:
                     continue
                 if not stamped:
-                    self._set_time(*self.times.now(wall_now_s))
+                    set_timelines(self.rec, *self.times.now(wall_now_s))
                     stamped = True
                 self.rec.log(viewer_entity(root, suffix), rr.Scalars(float(n)))
                 logged[suffix] = n

@@ -1,6 +1,6 @@
 """How the viewer maps message stamps to the recording's timelines.
 
-Every row is logged on two timelines (:mod:`teleop.viz.paths`):
+Every row is logged on two timelines (:mod:`teleop.recording.paths`):
 
 * ``wall``: the sender's Unix time, ``msg.wall_s``, in both modes.
 * ``sim_time``:
@@ -18,9 +18,7 @@ import math
 
 from teleop.errors import ConfigError
 from teleop.messages import ControllerTelemetry, Message
-
-CLOCKS: tuple[str, ...] = ("realtime", "lockstep")
-"""The timeline mappings, named as the processes' ``--clock`` modes."""
+from teleop_viewer.config import CLOCKS
 
 
 class TimeMapper:
@@ -46,7 +44,7 @@ class TimeMapper:
             ConfigError: if ``clock`` is unknown or ``start_wall_s`` is not finite.
         """
         if clock not in CLOCKS:
-            raise ConfigError("--clock", clock, f"must be one of {', '.join(CLOCKS)}")
+            raise ConfigError("clock", clock, f"must be one of {', '.join(CLOCKS)}")
         if not math.isfinite(start_wall_s):
             raise ConfigError("start_wall_s", start_wall_s, "must be finite Unix time [s]")
         self.clock = clock
@@ -87,7 +85,7 @@ class TimeMapper:
 class FrameGate:
     """Decimates a stream to ``rate_hz``: the first sample at or after each period boundary.
 
-    Same rule as :func:`teleop.viz.recording.decimate` (a grid from the first sample), applied
+    Same rule as :func:`teleop.recording.streams.decimate` (a grid from the first sample), applied
     one sample at a time. A jump back in time (the realtime offset being learned, a restarted
     plant) restarts the grid.
     """
@@ -100,7 +98,7 @@ class FrameGate:
             ConfigError: if ``rate_hz`` is not positive and finite.
         """
         if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ConfigError("--arm-rate", rate_hz, "must be a positive rate in [Hz]")
+            raise ConfigError("arm_rate_hz", rate_hz, "must be a positive rate in [Hz]")
         self.period_s = 1.0 / rate_hz
         self._origin_s: float | None = None
         self._next_s = 0.0
