@@ -8,7 +8,7 @@ Layout:
     teleop.experiment  scenarios, the in-process closed loop, metrics, figures, recordings
     teleop.messages    the versioned msgpack wire schema
     teleop.link        the latency/loss impairment model
-    teleop.viz         Rerun logging (traces, blueprint, 3D arm)
+    teleop.recording         Rerun logging (traces, blueprint, 3D arm)
 """
 
 __version__ = "0.1.0"

@@ -98,7 +98,7 @@ def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path, n
     )
     if name == "custom":
         assert cmd["dropped"] > 0  # the loss really happened, in both runs alike
-        assert np.nanmax(got.delay_true_s) == pytest.approx(0.6 + 0.05)  # ramp end + state delay
+        assert got.delay_true_s[-1] == pytest.approx(0.6 + 0.05)  # ramp end + state delay
     else:
         assert plant["applied"] == plant["received"] > 0 and cmd["dropped"] == 0
 
