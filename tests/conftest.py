@@ -17,7 +17,7 @@ def arm():
 
 @functools.cache
 def _cached_run(preset_name: str, index: int, gradient: str):
-    from teleop.experiment.closed_loop import run
+    from teleop.experiment.in_process import run
     from teleop.experiment.scenario import preset, with_estimator
     from teleop.trajectory import pick_and_place
 

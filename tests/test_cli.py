@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teleop.experiment.trace import RunTrace
+from teleop.trace import RunTrace
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,11 +50,20 @@ def test_every_subcommand_has_help():
     top = teleop("--help")
     assert top.returncode == 0
     for sub in ("experiment", "plant", "link", "operator", "viewer", "demo"):
-        if sub not in top.stdout:
-            continue  # registered by its own module when present
+        assert sub in top.stdout, sub  # the process packages register through entry points
         out = teleop(sub, "--help")
         assert out.returncode == 0, (sub, out.stderr)
         assert "usage" in out.stdout
+
+
+def test_experiment_help_names_the_scenario_flags():
+    out = teleop("experiment", "--help")
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.split())
+    for needle in ("--controller", "adaptive", "fixed", "none", "--link-set", "--state-link-set",
+                   "--delay", "--max-age", "--max-gap"):  # fmt: skip
+        assert needle in text, needle
+    assert "--no-adapt" not in text and "--no-predictor" not in text  # replaced by --controller
 
 
 @pytest.mark.parametrize(
@@ -72,6 +81,15 @@ def test_every_subcommand_has_help():
         (["--rate", "fast"], "invalid float value"),
         (["--gradient", "newton"], "invalid choice"),
         (["--waypoints", "/nonexistent/w.toml"], "cannot read waypoint file"),
+        (["--controller", "smart"], "invalid choice"),
+        (["--no-adapt"], "unrecognized arguments: --no-adapt"),
+        (["--no-predictor"], "unrecognized arguments: --no-predictor"),
+        (["--link-set", "delay_s=-1"], "--link-set delay_s=-1.0"),
+        (["--link-set", "delay_s"], "delay_s"),
+        (["--state-link-set", "delay_s=-1"], "--state-link-set delay_s=-1.0"),
+        (["--max-age", "0"], "--max-age=0.0"),
+        (["--max-gap", "-1"], "--max-gap=-1.0"),
+        (["--max-gap", "nan"], "--max-gap=nan"),
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(args, fragment):
@@ -127,7 +145,7 @@ def test_experiment_writes_outputs_and_is_deterministic(tmp_path):
     for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "delay_estimate_s"):
         np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
     assert ma["delay_true_s"] == 0.4 and abs(ma["delay_final_s"] - 0.4) < 0.005
-    from teleop.viz.readback import entity_paths, has_blueprint, scalar_series
+    from teleop.recording.readback import entity_paths, has_blueprint, scalar_series
 
     rrd = a / "recording.rrd"
     assert has_blueprint(rrd)
@@ -137,6 +155,45 @@ def test_experiment_writes_outputs_and_is_deterministic(tmp_path):
             "/delay/true"} <= paths  # fmt: skip
     t, d_hat = scalar_series(rrd, "/delay/estimate")
     np.testing.assert_array_equal(np.ravel(d_hat), ta.delay_estimate_s)
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "fixed", "none"])
+def test_experiment_runs_each_controller_mode(tmp_path, controller):
+    """--controller replaces --no-adapt (fixed) and --no-predictor (none)."""
+    out = teleop("experiment", "--controller", controller, "--duration", "0.3",
+                 "--no-recording", "--no-figures", "--out", str(tmp_path))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    m = json.loads((tmp_path / "custom" / "metrics.json").read_text())
+    assert m["controller"] == controller
+    assert (m["adaptive"], m["predictor"]) == {
+        "adaptive": (True, True), "fixed": (False, True), "none": (False, False)
+    }[controller]  # fmt: skip
+
+
+def test_a_ramp_in_link_set_replaces_the_delay_shorthand(tmp_path):
+    out = teleop("experiment", "--delay", "0.5", "--link-set", "ramp_to_s=0.6", "--link-set",
+                 "ramp_duration_s=1", "--duration", "1.5", "--no-recording", "--no-figures",
+                 "--out", str(tmp_path))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "given twice" not in out.stderr
+    trace = RunTrace.read_csv(tmp_path / "custom" / "timeseries.csv")
+    d = dict(zip(np.round(trace.t_s, 6), trace.delay_true_s, strict=True))
+    # the ramp starts from the --delay value at t = 0 and reaches 0.6 s after 1 s, then holds
+    assert d[0.0] == pytest.approx(0.5) and d[0.5] == pytest.approx(0.55)
+    assert d[1.0] == pytest.approx(0.6) and d[1.5] == pytest.approx(0.6)
+    assert json.loads((tmp_path / "custom" / "metrics.json").read_text())["delay_true_s"] == (
+        pytest.approx(0.6)
+    )
+
+
+def test_state_link_set_impairs_the_measurement_path(tmp_path):
+    out = teleop("experiment", "--delay", "0.2", "--state-link-set", "delay_s=0.1",
+                 "--duration", "0.5", "--no-recording", "--no-figures", "--out",
+                 str(tmp_path))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    trace = RunTrace.read_csv(tmp_path / "custom" / "timeseries.csv")
+    late = trace.t_s > 0.35  # once the first commands have made the round trip
+    assert late.any() and np.allclose(trace.delay_true_s[late], 0.3)  # round trip 0.2 + 0.1
 
 
 def test_progress_bar_is_quiet_off_terminal():

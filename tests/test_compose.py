@@ -5,12 +5,15 @@ checks the file statically against the demo's own plan.
 """
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from teleop.cli import build_parser
 from teleop.commands.demo import compose_text
+from teleop.demo.plan import COMPOSE_PORT, ROLES
+from teleop.experiment.flags import scenarios_from_args
+from teleop.experiment.scenario import preset
 from teleop.messages import Keys
-from teleop.orchestrate import COMPOSE_PORT, ROLES, compose_settings, plan
 from teleop.transport.zenoh_io import ENV_CONNECT, ENV_LISTEN
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,14 +33,53 @@ def test_every_service_command_exists_and_parses():
     doc = load()
     assert list(doc["services"]) == list(ROLES)
     parser = build_parser()
-    specs = {s.role: s for s in plan(compose_settings())}
-    for role, svc in doc["services"].items():
+    for svc in doc["services"].values():
         cmd = svc["command"]
         assert cmd[0] == "teleop"
         args = parser.parse_args(cmd[1:])  # exits (fails the test) on an unknown flag
         assert callable(args.func)
-        assert tuple(cmd[1:-2]) == specs[role].role_args  # the demo's own command line
         assert args.prefix == Keys().prefix
+
+
+RUN = "/app/recordings/paper-under-compose"
+#: What each service must be told, written out by hand from the paper-under preset (D = 0.9 s,
+#: 100 Hz control, 1 kHz physics, link seed 0) and the demo's rules: realtime clocks, HOLD after
+#: a 0.2 s command gap, commands older than --max-age (> D) are stale, every output under the
+#: mounted folder (the operator's own trace is operator_timeseries.csv: the demo joins the link's
+#: ground truth into timeseries.csv afterwards).
+EXPECTED = {
+    "plant": {"--clock": "realtime", "--rate": 100.0, "--physics-rate": 1000.0,
+              "--max-gap": 0.2, "--max-age": 2.0,
+              "--report": f"{RUN}/plant_report.json"},
+    "link": {"--clock": "realtime", "--rate": 100.0, "--seed": "0", "--set": "delay_s=0.9",
+             "--report": f"{RUN}/link_report.json"},
+    "viewer": {"--clock": "realtime", "--save": f"{RUN}/recording.rrd"},
+    "operator": {"--clock": "realtime", "--trace": f"{RUN}/operator_timeseries.csv",
+                 "--stats": f"{RUN}/operator_stats.json"},
+}  # fmt: skip
+
+
+def flag_values(cmd: list[str], flag: str) -> list[str]:
+    return [v for f, v in zip(cmd, cmd[1:], strict=False) if f == flag]
+
+
+def test_every_service_gets_the_paper_under_settings():
+    services = load()["services"]
+    for role, want in EXPECTED.items():
+        cmd = services[role]["command"]
+        assert cmd[1] == role, cmd
+        for flag, value in want.items():
+            got = flag_values(cmd, flag)
+            if isinstance(value, float):
+                got = [float(v) for v in got]
+            assert got == [value], (role, flag, got)
+        assert cmd[-2:] == ["--prefix", "teleop/baxter"], cmd
+        for absent in ("--listen", "--connect", "--duration", "--wait-for"):
+            assert absent not in cmd, (role, absent)  # endpoints by environment; realtime
+    # the operator's flags rebuild the paper-under preset (all but its name)
+    args = build_parser().parse_args(services["operator"]["command"][1:])
+    (got,), (want,) = scenarios_from_args(args), preset("paper-under")
+    assert replace(got, name=want.name) == want
 
 
 def test_endpoints_form_the_demo_mesh():

@@ -92,16 +92,16 @@ def test_predictor_matches_fine_independent_integration(arm, q0, horizon, max_st
 
 
 def test_predictor_is_consistent_with_a_plant_under_the_same_delay(arm, q0):
-    """With D̂ = D the prediction is the plant's future state (findings.md §2)."""
+    """With D̂ = D the prediction is the plant's future state (docs/numerics.md)."""
     from teleop.messages import TorqueCommand, encode
-    from teleop.sim.core import Arrival, PlantCore
+    from teleop.sim.plant import Arrival, Plant
 
     h = wavy_history(arm, q0, n=200)
     d = 0.437
     t = 0.8
     x = np.concatenate((q0, np.zeros(7)))
     pred = predict(arm, x, t, d, h, 0.001)
-    plant = PlantCore(arm, q0, t0_s=t)
+    plant = Plant(arm, q0, t0_s=t)
     arrivals = [
         Arrival(s.start_s, encode(TorqueCommand(seq=i, t_s=s.start_s - d, wall_s=0.0, tau=s.u,
                                                 state_seq=-1)), s.start_s)

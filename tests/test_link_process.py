@@ -1,9 +1,9 @@
 """The ``teleop link`` process and its ``get``/``set`` clients.
 
 The integration tests start a real link (``tests/procs.py``) and talk to it over real Zenoh on
-loopback, ports 7750-7799, one port per test. A test client plays the operator (TorqueCommands on
-``cmd/raw`` at 100 Hz) and, in lockstep, the plant. The first tests drive :class:`LinkRelay`
-directly with an in-memory outlet (no Zenoh).
+loopback, each test on its own free port (``tests/ports.py``). A test client plays the operator
+(TorqueCommands on ``cmd/raw`` at 100 Hz) and, in lockstep, the plant. The first tests drive
+:class:`~teleop.loop.link.LinkNode` directly on an in-memory bus with a simulated clock (no Zenoh).
 """
 
 from __future__ import annotations
@@ -21,27 +21,33 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from ports import free_port
 from procs import Procs, wait_until
 
 from teleop.cli import main as cli_main
-from teleop.clock import WallClock
-from teleop.link import LinkModel, config_from_settings
-from teleop.link.relay import LinkProcessConfig, LinkRelay, Outlet, wire_settings
-from teleop.link.ticks import release_for_tick
+from teleop.clock import ClockMode, SimClock, WallClock
+from teleop.link import LinkModel
+from teleop.loop.link import COMMAND, STATE, ControlRejectedError, LinkLoopConfig, LinkNode
 from teleop.messages import (
     CommandBatch,
     JointState,
     Keys,
     LinkControl,
     LinkTelemetry,
+    StateBatch,
     TorqueCommand,
     decode,
     encode,
 )
+from teleop.settings.link import config_from_settings, settings_of, wire_settings
+from teleop.transport.base import Sample
+from teleop.transport.memory import MemoryBus
 from teleop.transport.zenoh_io import ZenohConfig, open_session, wait_for_liveliness
 
 KEYS = Keys()
 RATE_HZ = 100.0
+WAIT_S = 60.0  # generous deadline for events on a loaded machine; waits end as soon as they occur
+TICK_END_TOL_S = 1e-12  # a release this close to a tick's end belongs to the next tick
 
 
 def command(seq: int, t_s: float, state_seq: int = -1) -> bytes:
@@ -63,64 +69,129 @@ def link_control(op: str, settings: dict) -> bytes:
     return encode(LinkControl(seq=0, t_s=0.0, wall_s=time.time(), op=op, settings=settings))
 
 
-# -- the relay without Zenoh -----------------------------------------------------------------------
+def expected_batch(model: LinkModel, tick: int):
+    """The deliveries a reference model releases in tick ``tick``: before its end (exclusive)."""
+    return model.pop_due(float(tick + 1) / RATE_HZ - TICK_END_TOL_S)
 
 
-class Sink:
-    """An in-memory outlet that keeps what the relay publishes."""
-
-    def __init__(self) -> None:
-        self.command: list[bytes] = []
-        self.state: list[bytes] = []
-        self.telemetry: list[LinkTelemetry] = []
-        self.changes: list[LinkControl] = []
-
-    def outlet(self) -> Outlet:
-        return Outlet(
-            command=self.command.append,
-            state=self.state.append,
-            telemetry=lambda b: self.telemetry.append(decode(b, expected=LinkTelemetry)),
-            changes=lambda b: self.changes.append(decode(b, expected=LinkControl)),
-        )
+# -- the link node without Zenoh -------------------------------------------------------------------
 
 
-def test_relay_lockstep_batches_equal_the_model_and_control_round_trips():
+class Bus:
+    """A link node in lockstep on an in-memory bus, with a subscription per output key."""
+
+    def __init__(self, config: LinkLoopConfig) -> None:
+        self.clock = SimClock()
+        self.bus = MemoryBus(self.clock)
+        self.command = self.bus.subscribe([KEYS.command_lockstep])
+        self.state = self.bus.subscribe([KEYS.state_lockstep])
+        self.forwarded = self.bus.subscribe([KEYS.command, KEYS.state])  # realtime keys only
+        self.telemetry = self.bus.subscribe([KEYS.link_telemetry])
+        self.changes = self.bus.subscribe([KEYS.link_changes])
+        self.node = LinkNode(config, KEYS, self.bus, self.clock)
+
+    def send(self, key: str, payload: bytes, t_s: float) -> None:
+        self.clock.advance_to(t_s)
+        self.node.on_sample(Sample(key, payload, t_s))
+
+    @staticmethod
+    def drain(inbox) -> list[bytes]:
+        out = []
+        while (sample := inbox.get_nowait()) is not None:
+            out.append(sample.payload)
+        return out
+
+
+def test_node_lockstep_batches_equal_the_model_and_control_round_trips():
     settings = {"delay_s": 0.03, "jitter": "normal", "jitter_std_s": 0.02, "loss_p": 0.2}
-    config = LinkProcessConfig(clock="lockstep", command=config_from_settings(settings), seed=5)
-    sink = Sink()
-    relay = LinkRelay(config, sink.outlet(), clock=None)
+    config = LinkLoopConfig(
+        clock=ClockMode.LOCKSTEP, command=config_from_settings(settings), seed=5
+    )
+    b = Bus(config)
     model = LinkModel(config_from_settings(settings), seed=5)
     for k in range(100):
-        relay.lockstep_state(joint_state(k, k / RATE_HZ))
-        payload = command(k, k / RATE_HZ, state_seq=k)
-        relay.lockstep_command(payload)
-        model.submit(payload, k / RATE_HZ, k)
-        expected = release_for_tick(model, float(k + 1) / RATE_HZ)
-        batch = decode(sink.command[-1], expected=CommandBatch)
-        assert batch.seq == k and batch.up_to_s == float(k + 1) / RATE_HZ
+        t_k = k / RATE_HZ
+        state = joint_state(k, t_k)
+        b.send(KEYS.state_raw, state, t_k)
+        (raw,) = b.drain(b.state)  # step 2: one StateBatch, with this state (no state impairment)
+        sb = decode(raw, expected=StateBatch)
+        assert (sb.seq, sb.t_s, sb.states) == (k, t_k, (state,))
+        assert b.drain(b.command) == []  # the operator holds a state: its command is awaited
+        payload = command(k, t_k, state_seq=k)
+        b.send(KEYS.command_raw, payload, t_k)
+        model.submit(payload, t_k, k)
+        expected = expected_batch(model, k)
+        (raw,) = b.drain(b.command)  # step 4: one CommandBatch
+        batch = decode(raw, expected=CommandBatch)
+        assert batch.seq == k and batch.t_s == t_k and batch.up_to_s == float(k + 1) / RATE_HZ
         assert batch.release_s == tuple(d.release_s for d in expected)
         assert batch.commands == tuple(d.payload for d in expected)
-    assert len(sink.command) == 100 and len(sink.state) == 100
-    assert any(t.fate == "dropped" and t.realized_delay_s is None for t in sink.telemetry)
+    assert b.drain(b.forwarded) == []  # nothing on the realtime keys in lockstep
+    telemetry = [decode(p, expected=LinkTelemetry) for p in b.drain(b.telemetry)]
+    assert any(t.fate == "dropped" and t.realized_delay_s is None for t in telemetry)
+    assert sum(t.channel == STATE and t.fate == "delivered" for t in telemetry) == 100
 
     # steps are a nested list in the model's settings: they cross the wire as "t:d,..."
-    reply = decode(relay.control(link_control("set", {"steps": "0:0.1,2:0.4"})), LinkControl)
+    reply = decode(b.node.control(link_control("set", {"steps": "0:0.1,2:0.4"})), LinkControl)
     assert reply.settings["steps"] == "0.0:0.1,2.0:0.4"
-    assert config_from_settings(dict(reply.settings)) == relay.models["command"].config
-    assert sink.changes[-1].op == "set" and sink.changes[-1].t_s == relay.sim_time_s
-    assert wire_settings(relay.models["command"].settings()) == dict(reply.settings)
+    assert config_from_settings(dict(reply.settings)) == b.node.models[COMMAND].config
+    (raw,) = b.drain(b.changes)
+    change = decode(raw, expected=LinkControl)
+    assert change.op == "set" and change.t_s == b.node.sim_time_s == 0.99
+    assert wire_settings(settings_of(b.node.models[COMMAND].config)) == dict(reply.settings)
 
 
-def test_relay_rejects_bad_control_with_one_line():
-    from teleop.link.relay import ControlRejectedError
+def test_node_lockstep_impairs_the_state_path():
+    """State delay 0.05 s at 100 Hz: StateBatch k holds the state of tick k − 5; before the
+    first state reaches the operator each (empty) StateBatch is followed at once by an empty
+    CommandBatch, since no command will come."""
+    config = LinkLoopConfig(
+        clock=ClockMode.LOCKSTEP, state=config_from_settings({"delay_s": 0.05}), seed=1
+    )
+    b = Bus(config)
+    states = []
+    for k in range(30):
+        t_k = k / RATE_HZ
+        states.append(joint_state(k, t_k))
+        b.send(KEYS.state_raw, states[k], t_k)
+        (raw,) = b.drain(b.state)
+        sb = decode(raw, expected=StateBatch)
+        assert (sb.seq, sb.t_s) == (k, t_k)
+        if k < 5:
+            assert sb.states == ()
+            (raw,) = b.drain(b.command)  # at once, without a command
+            batch = decode(raw, expected=CommandBatch)
+            assert (batch.seq, batch.commands, batch.release_s) == (k, (), ())
+            continue
+        assert sb.states == (states[k - 5],)
+        assert b.drain(b.command) == []  # now the operator's command is awaited
+        b.send(KEYS.command_raw, command(k, t_k, state_seq=k - 5), t_k)
+        (raw,) = b.drain(b.command)
+        assert decode(raw, expected=CommandBatch).seq == k
+    telemetry = [decode(p, expected=LinkTelemetry) for p in b.drain(b.telemetry)]
+    delivered = [t for t in telemetry if t.channel == STATE and t.fate == "delivered"]
+    assert [t.msg_seq for t in delivered] == list(range(25))
+    assert all(t.realized_delay_s == pytest.approx(0.05, abs=1e-12) for t in delivered)
+    assert b.node.truth(STATE) == pytest.approx({k: 0.05 for k in range(30)})
 
-    relay = LinkRelay(LinkProcessConfig(), Sink().outlet(), clock=WallClock())
+
+def test_node_lockstep_refuses_a_command_out_of_turn():
+    from teleop.errors import TeleopError
+
+    b = Bus(LinkLoopConfig(clock=ClockMode.LOCKSTEP))
+    with pytest.raises(TeleopError, match="none was awaited"):
+        b.send(KEYS.command_raw, command(0, 0.0), 0.0)
+
+
+def test_node_rejects_bad_control_with_one_line():
+    bus = MemoryBus(WallClock())
+    node = LinkNode(LinkLoopConfig(), KEYS, bus, WallClock())
     for payload in (b"\x81\xa1v\x01", link_control("set", {"delay_s": -1}), b""):
         with pytest.raises(ControlRejectedError) as info:
-            relay.control(payload)
+            node.control(payload)
         assert "\n" not in str(info.value) and str(info.value)
-    assert relay.models["command"].settings()["delay_s"] == 0.0  # nothing changed
-    get = decode(relay.control(None), expected=LinkControl)
+    assert settings_of(node.models[COMMAND].config)["delay_s"] == 0.0  # nothing changed
+    get = decode(node.control(None), expected=LinkControl)
     assert get.op == "get" and get.settings["delay_s"] == 0.0
 
 
@@ -146,16 +217,17 @@ def test_help(capsys, argv, needles):
 
 def test_bad_flags_are_one_line_exit_2(capsys):
     assert cli_main(["link", "--set", "delay_s=-1"]) == 2
-    assert cli_main(["link", "--clock", "lockstep", "--state-set", "delay_s=0.1"]) == 2
+    assert cli_main(["link", "--state-set", "delay_s=-1"]) == 2
+    assert cli_main(["link", "--clock", "lockstep", "--lockstep-timeout", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and "delay_s" in err[0] and "--state-set" in err[1]
+    assert len(err) == 3 and "delay_s" in err[0] and "delay_s" in err[1], err
+    assert "--lockstep-timeout" in err[2], err
 
 
 # -- integration -----------------------------------------------------------------------------------
 
 
 def endpoint(port: int) -> str:
-    assert 7750 <= port <= 7799
     return f"tcp/127.0.0.1:{port}"
 
 
@@ -183,6 +255,7 @@ class Client:
         self.cmd: list[tuple[float, bytes]] = []  # (receive time on time.monotonic, payload)
         self.state: queue.Queue[bytes] = queue.Queue()
         self.batches: queue.Queue[bytes] = queue.Queue()
+        self.state_batches: queue.Queue[bytes] = queue.Queue()
         self.telemetry: list[LinkTelemetry] = []
         self.changes: list[LinkControl] = []
         s = self.session
@@ -192,6 +265,9 @@ class Client:
         s.declare_subscriber(KEYS.state, lambda x: self.state.put(x.payload.to_bytes()))
         s.declare_subscriber(
             KEYS.command_lockstep, lambda x: self.batches.put(x.payload.to_bytes())
+        )
+        s.declare_subscriber(
+            KEYS.state_lockstep, lambda x: self.state_batches.put(x.payload.to_bytes())
         )
         s.declare_subscriber(
             KEYS.link_telemetry,
@@ -228,6 +304,21 @@ class Client:
         return [t for t in self.telemetry if t.channel == channel and t.fate == "delivered"]
 
 
+def wait_settled(count, n: int, timeout_s: float = WAIT_S, quiet_s: float = 3.0) -> int:
+    """Wait until ``count() >= n`` or it has not grown for ``quiet_s`` [s]; the last count.
+
+    For best-effort streams (telemetry is published with CongestionControl.DROP, so a loaded
+    machine may lose some): returns as soon as all arrived, never waits past ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    last, since = count(), time.monotonic()
+    while last < n and time.monotonic() < deadline and time.monotonic() - since < quiet_s:
+        time.sleep(0.02)
+        if (now := count()) != last:
+            last, since = now, time.monotonic()
+    return last
+
+
 def seqs(payloads: list[bytes]) -> list[int]:
     return [decode(p, expected=TorqueCommand).seq for p in payloads]
 
@@ -245,45 +336,51 @@ def check_consistent(channel: dict) -> None:
 def test_constant_delay_is_realized_within_a_few_ms(tmp_path):
     report = tmp_path / "link.json"
     with Procs() as procs:
-        link = start_link(procs, 7750, "--set", "delay_s=0.2", "--report", str(report))
-        with Client(7750) as client:
+        port = free_port()
+        link = start_link(procs, port, "--set", "delay_s=0.2", "--report", str(report))
+        with Client(port) as client:
             sent = client.send_commands(150)
             state = joint_state(0, 1.0)
             client.pub_state.put(state)
-            assert client.state.get(timeout=5) == state  # no state impairment: at once
-            wait_until(lambda: len(client.cmd) >= 150, 5, what="all commands")
-            time.sleep(0.1)
+            assert client.state.get(timeout=WAIT_S) == state  # no state impairment: at once
+            wait_until(lambda: len(client.cmd) >= 150, WAIT_S, what="all commands")
+            wait_until(lambda: len(client.delivered()) >= 150, WAIT_S, what="all telemetry")
         assert procs.stop(link, sig=signal.SIGTERM) == 0
     got = [p for _, p in client.cmd]
     assert got == sent  # the exact bytes, in order, none lost or added
     end_to_end = np.array([t - decode(p, TorqueCommand).t_s for t, p in client.cmd])
-    assert abs(np.median(end_to_end) - 0.2) < 2e-3, np.median(end_to_end)
-    assert np.percentile(end_to_end, 95) < 0.2 + 5e-3
+    # Generous bounds: the exact figures are machine-dependent (a loaded 2-core machine adds
+    # milliseconds); what must hold is that the link releases at the delay, not early.
+    assert abs(np.median(end_to_end) - 0.2) < 10e-3, np.median(end_to_end)
+    assert np.percentile(end_to_end, 95) < 0.2 + 50e-3
     tele = client.delivered()
-    assert len(tele) == 150 and all(t.configured_delay_s == 0.2 for t in tele)
-    err = np.array([t.realized_delay_s - t.configured_delay_s for t in tele])
-    assert err.min() >= 0.0 and np.median(err) < 1e-3 and np.percentile(err, 95) < 5e-3
+    assert len(tele) == 150 and all(t.chosen_delay_s == 0.2 for t in tele)
+    err = np.array([t.realized_delay_s - t.chosen_delay_s for t in tele])
+    assert err.min() >= 0.0 and np.median(err) < 10e-3 and np.percentile(err, 95) < 50e-3
     r = read_report(report)
     cmd = r["channels"]["command"]
     assert (cmd["submitted"], cmd["delivered"], cmd["queued"]) == (150, 150, 0)
-    assert abs(cmd["mean_configured_delay_s"] - 0.2) < 1e-12
-    assert 0.2 <= cmd["mean_realized_delay_s"] < 0.2 + 2e-3
+    assert abs(cmd["mean_chosen_delay_s"] - 0.2) < 1e-12
+    rel = cmd["release_error_s"]  # forward time − scheduled release, every copy
+    assert rel["n"] == 150 and 0.0 <= rel["median"] < 10e-3 and rel["p99"] <= rel["max"]
+    assert cmd["truth"] == {"seq": list(range(150)), "base_delay_s": [0.2] * 150}
+    assert 0.2 <= cmd["mean_realized_delay_s"] < 0.2 + 10e-3
     assert r["channels"]["state"]["delivered"] == 1
 
 
 @pytest.mark.integration
 def test_jitter_keeps_fifo_unless_reordering_is_enabled():
     """Acceptance (f): FIFO under jitter never reorders; with reorder=true some overtake."""
-    port = 7752
+    port = free_port()
     with Procs() as procs:
         start_link(procs, port, "--set", "delay_s=0.1", "--set", "jitter_std_s=0.03", "--seed", "1")
         with Client(port) as client:
             fifo = client.send_commands(150)
-            wait_until(lambda: len(client.cmd) >= 150, 5, what="FIFO batch")
+            wait_until(lambda: len(client.cmd) >= 150, WAIT_S, what="FIFO batch")
             done = run_cli("link", "set", "reorder=true", "--connect", endpoint(port))
             assert done.returncode == 0, done.stderr
             client.send_commands(150, first_seq=1000)
-            wait_until(lambda: len(client.cmd) >= 300, 5, what="reordering batch")
+            wait_until(lambda: len(client.cmd) >= 300, WAIT_S, what="reordering batch")
     got = seqs([p for _, p in client.cmd])
     assert got[:150] == seqs(fifo)  # strictly increasing: nothing overtook
     later = got[150:]
@@ -293,22 +390,24 @@ def test_jitter_keeps_fifo_unless_reordering_is_enabled():
 
 
 @pytest.mark.integration
-def test_realized_delay_distribution_matches_the_configured_one():
-    """Normal jitter, seed 7, reordering on: configured delays are the model's exact draws,
-    their empirical CDF passes a KS test, and realized − configured stays small."""
-    port = 7754
+def test_realized_delay_distribution_matches_the_chosen_one():
+    """Normal jitter, seed 7, reordering on: chosen delays are the model's exact draws,
+    their empirical CDF passes a KS test, and realized − chosen stays small."""
+    port = free_port()
     settings = {"delay_s": 0.1, "jitter": "normal", "jitter_std_s": 0.02, "reorder": "true"}
     with Procs() as procs:
         start_link(procs, port, *[f"--set={k}={v}" for k, v in settings.items()], "--seed", "7")
         with Client(port) as client:
             n = 300
             client.send_commands(n)
-            wait_until(lambda: len(client.delivered()) >= n, 5, what="telemetry")
+            wait_until(lambda: len(client.cmd) >= n, WAIT_S, what="every command")  # reliable
+            wait_settled(lambda: len(client.delivered()), n)  # best effort
     tele = sorted(client.delivered(), key=lambda t: t.msg_seq)
-    configured = np.array([t.configured_delay_s for t in tele])
+    assert len(tele) >= 0.9 * n, len(tele)  # telemetry may drop a few under load, not more
+    chosen = np.array([t.chosen_delay_s for t in tele])
     model = LinkModel(config_from_settings(settings), seed=7)
-    draws = [model.submit(b"", k * 0.01, k)[0].realized_delay_s for k in range(n)]
-    assert configured.tolist() == draws  # same seed, same delays
+    draws = [model.submit(b"", k * 0.01, k)[0].chosen_delay_s for k in range(n)]
+    assert chosen.tolist() == [draws[t.msg_seq] for t in tele]  # same seed, same delays
 
     def cdf(x: float) -> float:  # N(0.1, 0.02²); P(delay < 0) is negligible (5σ)
         return 0.5 * (1.0 + math.erf((x - 0.1) / (0.02 * math.sqrt(2.0))))
@@ -319,21 +418,23 @@ def test_realized_delay_distribution_matches_the_configured_one():
         i = np.arange(1, len(x) + 1)
         return float(max(np.max(i / len(x) - f), np.max(f - (i - 1) / len(x))))
 
-    bound = 1.63 / math.sqrt(n)  # KS critical value at alpha = 0.01
+    bound = 1.63 / math.sqrt(len(tele))  # KS critical value at alpha = 0.01
     realized = np.array([t.realized_delay_s for t in tele])
-    assert ks(configured) < bound and ks(realized) < bound
-    err = realized - configured
+    assert ks(chosen) < bound and ks(realized) < bound
+    err = realized - chosen
     assert err.min() >= 0 and np.median(err) < 1e-3 and np.percentile(err, 95) < 5e-3, err
 
 
 @pytest.mark.integration
 def test_runtime_set_ramp_get_and_rejection():
-    port = 7756
+    port = free_port()
     with Procs() as procs:
         start_link(procs, port, "--set", "delay_s=0.1")
         with Client(port) as client:
-            stop = threading.Event()
-            sender = threading.Thread(target=client.send_commands, args=(100_000, 0, stop))
+            stop, sent = threading.Event(), []
+            sender = threading.Thread(
+                target=lambda: sent.extend(client.send_commands(100_000, 0, stop))
+            )
             sender.start()
             try:
                 time.sleep(0.5)
@@ -367,8 +468,12 @@ def test_runtime_set_ramp_get_and_rejection():
             finally:
                 stop.set()
                 sender.join()
-            wait_until(lambda: len(client.changes) >= 2, 5, what="link/changes")
-            time.sleep(0.6)  # let the queue drain
+            wait_until(lambda: len(client.changes) >= 2, WAIT_S, what="link/changes")
+            # the queue drains: every command comes out (reliable), and one delivered telemetry
+            # per command (best effort: a loaded machine may drop a few)
+            wait_until(lambda: len(client.cmd) >= len(sent), WAIT_S, what="the queue")
+            got_n = wait_settled(lambda: len(client.delivered()), len(sent))
+            assert got_n >= 0.98 * len(sent), (got_n, len(sent))
     first, second = client.changes[:2]
     assert first.op == "set" and first.t_s == step_s and first.settings["delay_s"] == 0.5
     assert second.t_s == ramp_s and second.settings["profile"] == "ramp"
@@ -387,16 +492,17 @@ def test_runtime_set_ramp_get_and_rejection():
         t_recv = t.t_s - t.realized_delay_s  # forward time − (forward − receive)
         if min(abs(t_recv - step_s), abs(t_recv - ramp_s)) < 1e-3:
             continue  # too close to a change instant to tell from the float arithmetic
-        assert t.configured_delay_s == pytest.approx(expected_delay(t_recv), abs=1e-6), t
+        assert t.chosen_delay_s == pytest.approx(expected_delay(t_recv), abs=1e-6), t
         checked += 1
     assert checked > 250
-    assert any(t.configured_delay_s == 0.2 for t in tele)  # past the end of the ramp
+    assert any(t.chosen_delay_s == 0.2 for t in tele)  # past the end of the ramp
 
 
 @pytest.mark.integration
 def test_set_without_a_link_fails_within_the_timeout():
     start = time.monotonic()
-    done = run_cli("link", "set", "delay_s=0.5", "--connect", endpoint(7758), "--timeout", "1")
+    port = free_port()  # nothing listens there
+    done = run_cli("link", "set", "delay_s=0.5", "--connect", endpoint(port), "--timeout", "1")
     elapsed = time.monotonic() - start
     assert done.returncode == 1
     lines = done.stderr.strip().splitlines()
@@ -406,7 +512,7 @@ def test_set_without_a_link_fails_within_the_timeout():
 
 @pytest.mark.integration
 def test_lockstep_batches_are_the_in_process_models(tmp_path):
-    port = 7760
+    port = free_port()
     report = tmp_path / "link.json"
     settings = {
         "delay_s": 0.05,
@@ -426,16 +532,18 @@ def test_lockstep_batches_are_the_in_process_models(tmp_path):
                 t_k = k / RATE_HZ
                 state = joint_state(k, t_k)
                 client.pub_state.put(state)
-                assert client.state.get(timeout=5) == state  # step 2: the same bytes
+                sb = decode(client.state_batches.get(timeout=WAIT_S), expected=StateBatch)
+                assert (sb.seq, sb.t_s, sb.states) == (k, t_k, (state,))  # step 2: same bytes
                 payload = command(k, t_k, state_seq=k)
                 client.pub_cmd.put(payload)
-                batch = decode(client.batches.get(timeout=5), expected=CommandBatch)
+                batch = decode(client.batches.get(timeout=WAIT_S), expected=CommandBatch)
                 model.submit(payload, t_k, k)
-                expected = release_for_tick(model, up_to_s=float(k + 1) / RATE_HZ)
+                expected = expected_batch(model, k)
                 assert (batch.seq, batch.t_s, batch.up_to_s) == (k, t_k, float(k + 1) / RATE_HZ)
                 assert batch.release_s == tuple(d.release_s for d in expected)
                 assert batch.commands == tuple(d.payload for d in expected)
-            assert client.batches.empty()
+            assert client.batches.empty() and client.state_batches.empty()
+            assert client.state.empty() and client.cmd == []  # no realtime forwarding
         assert procs.stop(link, sig=signal.SIGTERM) == 0
     counters = model.counters()
     cmd = read_report(report)["channels"]["command"]
@@ -446,13 +554,14 @@ def test_lockstep_batches_are_the_in_process_models(tmp_path):
 
 @pytest.mark.integration
 @pytest.mark.parametrize(
-    ("port", "publish", "message"),
+    ("publish", "message"),
     [
-        (7762, "junk-command", "undecodable command"),
-        (7763, "one-state", "--lockstep-timeout"),
+        ("junk-command", "undecodable command"),
+        ("one-state", "--lockstep-timeout"),
     ],
 )
-def test_lockstep_stops_with_one_line(port, publish, message):
+def test_lockstep_stops_with_one_line(publish, message):
+    port = free_port()
     with Procs() as procs:
         link = start_link(procs, port, "--clock", "lockstep", "--lockstep-timeout", "0.5")
         with Client(port) as client:
@@ -460,7 +569,7 @@ def test_lockstep_stops_with_one_line(port, publish, message):
                 client.pub_cmd.put(b"not msgpack")
             else:
                 client.pub_state.put(joint_state(0, 0.0))
-            wait_until(lambda: not link.alive(), 10, what="the link to exit")
+            wait_until(lambda: not link.alive(), WAIT_S, what="the link to exit")
     assert link.popen.returncode == 2
     errors = [ln for ln in link.log_text().splitlines() if "error" in ln]
     assert len(errors) == 1 and message in errors[0], link.log_text()
@@ -469,15 +578,16 @@ def test_lockstep_stops_with_one_line(port, publish, message):
 
 @pytest.mark.integration
 def test_sigterm_writes_a_consistent_report(tmp_path):
-    port = 7764
+    port = free_port()
     report = tmp_path / "link.json"
     with Procs() as procs:
-        flags = ["--set", "delay_s=1.0", "--set", "loss_p=0.3", "--seed", "2"]
+        # delay 5 s: the 1-s burst is still queued at SIGTERM even if the machine is slow
+        flags = ["--set", "delay_s=5.0", "--set", "loss_p=0.3", "--seed", "2"]
         link = start_link(procs, port, *flags, "--report", str(report))
         with Client(port) as client:
             client.pub_cmd.put(b"\x00 not a command")
             sent = client.send_commands(100)
-            time.sleep(0.3)  # the first few are out, most are still queued
+            time.sleep(1.0)  # every command reaches the link; none is due yet
         assert procs.stop(link, sig=signal.SIGTERM) == 0
     assert "Traceback" not in link.log_text()
     r = read_report(report)

@@ -23,6 +23,7 @@ from teleop.messages import (
     Message,
     PlantControl,
     PlantStatus,
+    StateBatch,
     TorqueCommand,
     decode,
     encode,
@@ -54,7 +55,7 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
         )  # fmt: skip
     if cls is LinkTelemetry:
         return LinkTelemetry(
-            **head, channel="command", msg_seq=3, fate="delivered", configured_delay_s=0.5,
+            **head, channel="command", msg_seq=3, fate="delivered", chosen_delay_s=0.5,
             realized_delay_s=0.5001,
         )  # fmt: skip
     if cls is LinkControl:
@@ -74,6 +75,9 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
         return CommandBatch(
             **head, up_to_s=1.26, release_s=[1.25, 1.2551], commands=[cmd, b"\x00garbage"]
         )
+    if cls is StateBatch:
+        state = encode(sample(JointState, seed))
+        return StateBatch(**head, states=[state, b"\x00garbage"])
     raise AssertionError(cls)
 
 
@@ -215,8 +219,8 @@ FIELD_CASES = [
     (LinkTelemetry, "channel", "cmd"),
     (LinkTelemetry, "msg_seq", -1),
     (LinkTelemetry, "fate", "lost"),
-    (LinkTelemetry, "configured_delay_s", NAN),
-    (LinkTelemetry, "configured_delay_s", -0.5),
+    (LinkTelemetry, "chosen_delay_s", NAN),
+    (LinkTelemetry, "chosen_delay_s", -0.5),
     (LinkTelemetry, "realized_delay_s", NAN),
     (LinkTelemetry, "realized_delay_s", None),  # a delivered message has a delay
     (LinkTelemetry, "realized_delay_s", -0.1),
@@ -244,6 +248,13 @@ FIELD_CASES = [
     *[(PlantStatus, name, -1) for name in PlantStatus.COUNTERS],
     *[(PlantStatus, name, True) for name in PlantStatus.COUNTERS],
     (PlantStatus, "last_applied_seq", -2),
+    (CommandBatch, "up_to_s", 1.0),  # not after t_s
+    (CommandBatch, "commands", [b"\x00"]),  # one payload for two release times
+    (StateBatch, "states", None),
+    (StateBatch, "states", b"\x00"),
+    (StateBatch, "states", ["text"]),
+    (StateBatch, "states", [b"\x00" * 4097]),
+    (StateBatch, "states", [b"\x00"] * 1025),
 ]
 
 # Rules only the Python constructor can meet: these values have no msgpack form.
@@ -489,6 +500,7 @@ def test_default_key_layout() -> None:
     assert {
         "state_raw": k.state_raw,
         "state": k.state,
+        "state_lockstep": k.state_lockstep,
         "command_raw": k.command_raw,
         "command": k.command,
         "command_lockstep": k.command_lockstep,
@@ -506,6 +518,7 @@ def test_default_key_layout() -> None:
     } == {
         "state_raw": "teleop/baxter/state/raw",
         "state": "teleop/baxter/state",
+        "state_lockstep": "teleop/baxter/state/lockstep",
         "command_raw": "teleop/baxter/cmd/raw",
         "command": "teleop/baxter/cmd",
         "command_lockstep": "teleop/baxter/cmd/lockstep",
@@ -527,7 +540,7 @@ def test_keys_follow_the_prefix_and_are_distinct() -> None:
     k = Keys("lab2/arm_right")
     props = [name for name, v in vars(Keys).items() if isinstance(v, property)]
     values = [getattr(k, name) for name in props]
-    assert len(props) == 16 and len(set(values)) == 16
+    assert len(props) == 17 and len(set(values)) == 17
     assert all(v.startswith("lab2/arm_right/") for v in values)
     assert Keys("solo").state == "solo/state"
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -1,73 +1,238 @@
-"""The operator loop over an in-memory lockstep transport reproduces the in-process run."""
+"""The operator's loop (teleop/loop/operator.py) on the in-memory bus, driven by hand.
 
-from dataclasses import replace
+A test plays the link: it publishes StateBatch messages on ``state/lockstep`` (and PlantStatus on
+``status/plant``) and reads what the :class:`OperatorNode` publishes on ``cmd/raw``. The realtime
+driver (``run_realtime``) waits on a real clock's inbox and is not exercised here.
+"""
 
+from __future__ import annotations
+
+import msgpack
 import numpy as np
 import pytest
 
-from teleop.experiment.closed_loop import run
-from teleop.experiment.reference import reference_for
-from teleop.experiment.scenario import preset
-from teleop.link.config import LinkConfig
-from teleop.link.model import LinkModel
-from teleop.link.profiles import ConstantDelay
-from teleop.link.ticks import release_for_tick
-from teleop.messages import JointState, TorqueCommand, decode, encode
-from teleop.sim.core import Arrival, PlantCore
-from teleop_operator.config import OperatorConfig
-from teleop_operator.loop import OperatorStats, TraceRecorder, Transport, run_operator
+from teleop.clock import ClockMode, SimClock
+from teleop.experiment.reference import run_duration_s
+from teleop.loop.operator import OperatorLoopConfig, OperatorNode
+from teleop.messages import (
+    ControllerTelemetry,
+    JointState,
+    Keys,
+    PlantStatus,
+    StateBatch,
+    TorqueCommand,
+    decode,
+    encode,
+)
+from teleop.trajectory import pick_and_place
+from teleop.transport.memory import MemoryBus
+
+KEYS = Keys("test/operator")
+RATE_HZ = 100.0  # the default controller rate
+Q0 = pick_and_place().derivative(0.0, 0)
 
 
-class LockstepBench:
-    """Plant and link in memory, stepped exactly as docs/architecture.md's lockstep ticks."""
+class Bench:
+    """An OperatorNode on a MemoryBus, with inboxes for what it publishes."""
 
-    def __init__(self, arm, scenario, q0):
-        self.plant = PlantCore(arm, q0, scenario.plant, scenario.gate)
-        self.link = LinkModel(LinkConfig(profile=ConstantDelay(scenario.delay_s)), seed=0)
-        self.rate = scenario.controller.rate_hz
-        self.k = 0
-        self.pending = self._state()
-        self.telemetry = []
-        self.garbage_first = False
+    def __init__(self, arm, trajectory, config: OperatorLoopConfig) -> None:
+        self.clock = SimClock()
+        self.bus = MemoryBus(self.clock)
+        self.node = OperatorNode(arm, trajectory, config, KEYS, self.bus, self.clock)
+        self.inbox = self.bus.subscribe([KEYS.state_lockstep, KEYS.plant_status])
+        self.commands = self.bus.subscribe([KEYS.command_raw])
+        self.telemetry = self.bus.subscribe([KEYS.controller_telemetry])
 
-    def _state(self):
-        p = self.plant
-        return encode(JointState(seq=self.k, t_s=float(self.k) / self.rate, wall_s=0.0,
-                                 q=p.x[:7], qd=p.x[7:], tau_applied=p.tau_applied,
-                                 mode=p.gate.mode,
-                                 last_cmd_seq=p.gate.state.last_applied_seq))  # fmt: skip
+    def batch(self, k: int, states: tuple[bytes, ...] = (), t_s: float | None = None) -> None:
+        """Publish the StateBatch of tick k and let the node handle what its inbox holds."""
+        t = k / RATE_HZ if t_s is None else t_s
+        self.clock.advance_to(t)
+        self.bus.publish(
+            KEYS.state_lockstep, encode(StateBatch(seq=k, t_s=t, wall_s=t, states=states))
+        )
+        self.deliver()
 
-    def recv(self, timeout_s):
-        if self.garbage_first:
-            self.garbage_first = False
-            return b"\x00not a state"
-        out, self.pending = self.pending, None
+    def status(self, mode: str, reason: str = "") -> None:
+        status = PlantStatus(seq=0, t_s=self.clock.now_s(), wall_s=0.0, mode=mode,
+                             hold_reason=reason, received=0, applied=0, stale=0, out_of_order=0,
+                             invalid=0, held=0, clamped=0, last_applied_seq=-1)  # fmt: skip
+        self.bus.publish(KEYS.plant_status, encode(status))
+        self.deliver()
+
+    def deliver(self) -> None:
+        while (sample := self.inbox.get_nowait()) is not None:
+            self.node.on_sample(sample)
+
+    def new_commands(self) -> list[TorqueCommand]:
+        out = []
+        while (s := self.commands.get_nowait()) is not None:
+            out.append(decode(s.payload, expected=TorqueCommand))
         return out
 
-    def command(self, payload):
-        cmd = decode(payload, expected=TorqueCommand)
-        self.link.submit(payload, cmd.t_s, cmd.seq)
-        t_next = float(cmd.state_seq + 1) / self.rate
-        arrivals = [Arrival(d.release_s, d.payload, d.release_s)
-                    for d in release_for_tick(self.link, t_next)]  # fmt: skip
-        self.plant.run_until(t_next, arrivals)
-        self.k += 1
-        self.pending = self._state()
+    def new_telemetry(self) -> list[ControllerTelemetry]:
+        out = []
+        while (s := self.telemetry.get_nowait()) is not None:
+            out.append(decode(s.payload, expected=ControllerTelemetry))
+        return out
 
 
-@pytest.mark.parametrize("name", ["paper-over", "paper-under"])
-def test_lockstep_operator_loop_matches_in_process_bit_for_bit(arm, name):
-    scenario = replace(preset(name)[0], duration_s=2.5)
-    traj = reference_for(scenario)
-    reference = run(arm, scenario, traj).trace
-    bench = LockstepBench(arm, scenario, traj.derivative(0.0, 0))
-    bench.garbage_first = True
-    transport = Transport(bench.recv, lambda: None, bench.command, bench.telemetry.append)
-    recorder, stats = TraceRecorder(), OperatorStats()
-    run_operator(arm, traj, OperatorConfig(scenario, clock="lockstep"), transport,
-                 recorder=recorder, stats=stats)  # fmt: skip
-    got = recorder.trace()
-    assert stats.invalid_states == 1 and stats.ticks == len(reference)
+def joint_state(seq: int, q, qd=None, tau=None) -> bytes:
+    qd = np.zeros(7) if qd is None else qd
+    tau = np.zeros(7) if tau is None else tau
+    return encode(JointState(seq=seq, t_s=seq / RATE_HZ, wall_s=0.0, q=np.asarray(q, float),
+                             qd=qd, tau_applied=tau, mode="ACTIVE", last_cmd_seq=-1))  # fmt: skip
+
+
+def with_nan_q(payload: bytes, seq: int) -> bytes:
+    """The JointState payload with a newer seq and a NaN in q: on the wire, but invalid."""
+    body = msgpack.unpackb(payload, raw=False)
+    q = np.frombuffer(body["q"], "<f8").copy()
+    q[3] = np.nan
+    body.update(seq=seq, q=q.tobytes())
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def small_bench(arm, duration_s: float = 1.0) -> Bench:
+    config = OperatorLoopConfig(duration_s=duration_s, clock=ClockMode.LOCKSTEP)
+    return Bench(arm, pick_and_place(), config)
+
+
+# --- (a) replaying a recorded run ---------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-under", "paper-over"])
+def test_replayed_states_reproduce_the_in_process_commands_bit_for_bit(arm, paper_run, name):
+    """The states an in-process run's operator used, fed back as StateBatches, give its commands.
+
+    The operator's state at each tick is rebuilt from the run's trace (q, qd, tau_applied) and
+    the seq the operator's report lists; a state enters the batch of the first tick that used it.
+    """
+    run = paper_run(name)
+    tr, rep = run.trace, run.reports["operator"]
+    rate = run.scenario.controller.rate_hz
+    assert rate == RATE_HZ
+    duration_s = run_duration_s(run.scenario, run.trajectory)  # as the in-process run
+    config = OperatorLoopConfig(run.scenario.controller, duration_s, ClockMode.LOCKSTEP)
+    bench = Bench(arm, run.trajectory, config)
+    k0 = int(round(tr.t_s[0] * rate))  # ticks before the first state got no command
+    assert bench.node.n_ticks == k0 + len(tr)
+    for k in range(k0):
+        bench.batch(k)
+    assert bench.new_commands() == [] and bench.node.stats.ticks == 0
+    seen: set[int] = set()
+    for i, s in enumerate(rep["state_seq"]):
+        states = ()
+        if s not in seen:
+            seen.add(s)
+            states = (joint_state(s, tr.q[i], tr.qd[i], tr.tau_applied[i]),)
+        bench.batch(k0 + i, states, t_s=float(tr.t_s[i]))
+    node = bench.node
+    assert node.done and node.end_reason == "duration"
+    assert node.stats.ticks == len(tr) and node.stats.invalid_states == 0
+    assert node.stats.out_of_order_states == 0
+
+    cmds = bench.new_commands()
+    assert len(cmds) == len(tr)
+    limit = arm.effort_limit_Nm
+    for i, c in enumerate(cmds):
+        assert (c.seq, c.state_seq) == (rep["command_seq"][i], rep["state_seq"][i]), i
+        assert c.t_s == tr.t_s[i], i
+        assert np.array_equal(c.tau, np.clip(tr.tau_cmd[i], -limit, limit)), i
+    got = node.recorder.trace()
     for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "delay_estimate_s"):
-        np.testing.assert_array_equal(getattr(got, field), getattr(reference, field), err_msg=field)
-    assert len(bench.telemetry) == stats.ticks
+        np.testing.assert_array_equal(getattr(got, field), getattr(tr, field), err_msg=field)
+    tele = bench.new_telemetry()
+    assert len(tele) == len(tr)
+    np.testing.assert_array_equal([m.delay_estimate_s for m in tele], tr.delay_estimate_s)
+    assert node.report()["state_seq"] == rep["state_seq"]
+
+
+# --- (b) ticks before and after the first state -------------------------------------------------
+
+
+def test_no_command_before_the_first_state_then_one_per_batch_from_the_newest_held(arm):
+    b = small_bench(arm)
+    b.batch(0)
+    b.batch(1)
+    assert b.new_commands() == [] and b.new_telemetry() == []
+    assert b.node.stats.ticks == 0 and b.node.controller is None
+
+    b.batch(2, (joint_state(0, Q0),))
+    b.batch(3)  # empty: a delayed or lost state; the node ticks on the one it holds
+    b.batch(4)
+    q1 = Q0 + 0.01
+    b.batch(5, (joint_state(1, Q0 + 0.005), joint_state(2, q1)))  # two arrive: the newest counts
+    cmds = b.new_commands()
+    assert [c.seq for c in cmds] == [0, 1, 2, 3]
+    assert [c.state_seq for c in cmds] == [0, 0, 0, 2]
+    assert [c.t_s for c in cmds] == [k / RATE_HZ for k in (2, 3, 4, 5)]  # stamped at the tick
+    assert all(np.all(np.isfinite(c.tau)) for c in cmds)
+    assert len(b.new_telemetry()) == 4 and b.node.stats.ticks == 4
+    np.testing.assert_array_equal(b.node.recorder.trace().q[-1], q1)
+    assert b.node.stats.out_of_order_states == 0 and not b.node.done
+
+
+def test_the_run_ends_at_its_last_tick(arm):
+    b = small_bench(arm, duration_s=0.05)  # ticks 0..5
+    assert b.node.n_ticks == 6
+    b.batch(0, (joint_state(0, Q0),))
+    for k in range(1, 5):
+        b.batch(k)
+    assert not b.node.done
+    b.batch(5)
+    assert b.node.done and b.node.end_reason == "duration"
+    b.batch(6)  # after the end nothing more is answered
+    assert len(b.new_commands()) == 6
+
+
+# --- (c) older and invalid states ---------------------------------------------------------------
+
+
+def test_older_and_invalid_states_are_counted_and_never_used(arm):
+    b = small_bench(arm)
+    q5 = Q0 + 0.02
+    held = joint_state(5, q5)
+    b.batch(0, (held,))
+    older = joint_state(3, Q0 - 0.1)  # a late state from before the one held
+    same = joint_state(5, Q0 - 0.2)  # a duplicate seq
+    invalid = (
+        b"\x00\xffnot msgpack",
+        joint_state(9, Q0)[:-3],  # truncated
+        with_nan_q(joint_state(9, Q0 - 0.3), seq=9),  # newer, but NaN
+        encode(TorqueCommand(seq=10, t_s=0.0, wall_s=0.0, tau=np.zeros(7), state_seq=-1)),
+    )
+    b.batch(1, (older, *invalid, same))
+    stats = b.node.stats
+    assert (stats.out_of_order_states, stats.invalid_states) == (2, len(invalid))
+    assert b.node.state.seq == 5
+    cmds = b.new_commands()
+    assert [c.state_seq for c in cmds] == [5, 5]
+    np.testing.assert_array_equal(b.node.recorder.trace().q, [q5, q5])
+    # the next newer valid state is taken again
+    b.batch(2, (joint_state(6, Q0),))
+    assert b.new_commands()[-1].state_seq == 6
+    assert (stats.out_of_order_states, stats.invalid_states) == (2, len(invalid))
+
+
+def test_invalid_states_before_the_first_valid_one_get_no_command(arm):
+    b = small_bench(arm)
+    b.batch(0, (b"\x00garbage", with_nan_q(joint_state(0, Q0), seq=0)))
+    assert b.new_commands() == [] and b.node.stats.invalid_states == 2 and b.node.state is None
+
+
+# --- (d) the plant stopping ends the run --------------------------------------------------------
+
+
+def test_a_stopped_plant_ends_the_run_other_statuses_do_not(arm):
+    b = small_bench(arm)
+    b.batch(0, (joint_state(0, Q0),))
+    b.status("HOLD", "watchdog: no valid command for 0.2 s")
+    b.status("ACTIVE")
+    b.batch(1)
+    assert not b.node.done and len(b.new_commands()) == 2
+    b.status("STOPPED", "SIGTERM")
+    assert b.node.done and "stopped" in b.node.end_reason and "SIGTERM" in b.node.end_reason
+    b.batch(2, (joint_state(1, Q0),))
+    assert b.new_commands() == [] and b.node.stats.ticks == 2
+    assert b.node.report()["end_reason"] == b.node.end_reason

@@ -66,10 +66,12 @@ def test_every_gradient_mode_settles(arm, paper_run, gradient, preset_name, trut
 
 def test_no_predictor_baseline_is_worse(arm):
     """κ without prediction under a 0.9-s delay: the arm cannot track (the paper's motivation)."""
-    from teleop.experiment.closed_loop import run
+    from teleop.control.controller import ControllerMode
+    from teleop.experiment.in_process import run
     from teleop.experiment.scenario import preset, with_controller
     from teleop.trajectory import pick_and_place
 
-    s = with_controller(preset("paper-fixed")[0], use_predictor=False)
+    s = with_controller(preset("paper-fixed")[0], mode=ControllerMode.NONE)
+    assert not s.controller.predicts and not s.controller.adapts
     m = metrics_of(arm, run(arm, s, pick_and_place()))
     assert m["diverged"] or m["max_error_rad"] > 0.5

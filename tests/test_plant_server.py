@@ -2,13 +2,15 @@
 
 The integration tests start the real process with tests/procs.py; a test client session plays
 the link (and the operator, in lockstep). The client listens and the plant connects to it, so
-the link is up as soon as the plant starts. Ports 7700-7749 only.
+the link is up as soon as the plant starts. Each test listens on its own free port
+(``tests/ports.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -17,11 +19,13 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from ports import free_port
 from procs import Procs, wait_until
 from raw_commands import broken, command, tau_with
 
-from teleop.commands.plant import add_plant_flags, config_from_args
+from plant_server.main import add_plant_flags, config_from_args
 from teleop.errors import ConfigError
+from teleop.loop.plant import PlantLoopConfig
 from teleop.messages import (
     ENCODING,
     CommandBatch,
@@ -33,20 +37,22 @@ from teleop.messages import (
     decode,
     encode,
 )
-from teleop.sim.core import Arrival, PlantCore
+from teleop.sim.dynamics import PlantConfig
+from teleop.sim.gate import GateConfig
+from teleop.sim.plant import Arrival, Plant
 from teleop.trajectory import pick_and_place
 from teleop.transport.zenoh_io import ZenohConfig, add_zenoh_flags, open_session
 
 KEYS = Keys("test/plant")
 Q0 = pick_and_place().derivative(0.0, 0)
+WAIT_S = 60.0  # generous deadline for events on a loaded machine; waits end as soon as they occur
 
 
 def endpoint(port: int) -> str:
-    assert 7700 <= port <= 7749  # this suite's range; other suites use other ports
     return f"tcp/127.0.0.1:{port}"
 
 
-def recv(handler, timeout_s: float = 5.0, what: str = "a sample"):
+def recv(handler, timeout_s: float = WAIT_S, what: str = "a sample"):
     """The next item of a channel, polling until ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while (item := handler.try_recv()) is None:
@@ -78,7 +84,7 @@ class Client:
     def query(self, payload: bytes | None) -> PlantStatus | str:
         """Ask plant/control: the PlantStatus reply, or the error reply's text."""
         kwargs = {} if payload is None else {"payload": payload}
-        replies = list(self.session.get(KEYS.plant_control, timeout=3.0, **kwargs))
+        replies = list(self.session.get(KEYS.plant_control, timeout=10.0, **kwargs))
         assert len(replies) == 1, replies
         r = replies[0]
         if r.ok is not None:
@@ -93,7 +99,7 @@ class Client:
     def new_statuses(self) -> list[PlantStatus]:
         return [decode(s.payload.to_bytes(), PlantStatus) for s in drain(self.statuses)]
 
-    def next_state(self, timeout_s: float = 5.0) -> JointState:
+    def next_state(self, timeout_s: float = WAIT_S) -> JointState:
         return decode(recv(self.states, timeout_s, "a JointState").payload.to_bytes(), JointState)
 
 
@@ -114,16 +120,6 @@ def wait_exit(proc, timeout_s: float) -> int:
         return proc.popen.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         raise AssertionError(f"{proc.name} still running {timeout_s} s later") from None
-
-
-# --- pure ----------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("rate_hz", [100.0, 250.0, 30.0, 1000.0 / 7.0])
-def test_lockstep_tick_times_are_the_in_process_grid(rate_hz):
-    n = 20000
-    grid = np.arange(n + 1) / rate_hz  # teleop.experiment.closed_loop
-    assert all(float(k) / rate_hz == float(grid[k]) for k in range(n + 1))
 
 
 # --- command line --------------------------------------------------------------------------------
@@ -171,10 +167,11 @@ def test_bad_flag_is_one_line_and_exit_2(flags, needle):
 def test_bad_commands_are_counted_and_rejected_while_the_plant_runs(tmp_path):
     """Acceptance (e): every kind of bad command is counted exactly; states and queries go on."""
     report = tmp_path / "plant.json"
-    with client_session(7701) as session, Procs() as procs:
+    port = free_port()
+    with client_session(port) as session, Procs() as procs:
         c = Client(session)
-        plant = procs.start(*plant_args(7701, "--max-gap", "30", "--report", str(report)))
-        first = c.next_state(timeout_s=15.0)
+        plant = procs.start(*plant_args(port, "--max-gap", "30", "--report", str(report)))
+        first = c.next_state()
         assert first.mode == "INIT" and first.last_cmd_seq == -1
         np.testing.assert_allclose(first.q, Q0, atol=1e-9)
 
@@ -200,7 +197,7 @@ def test_bad_commands_are_counted_and_rejected_while_the_plant_runs(tmp_path):
 
         status = wait_until(
             lambda: (s := c.control("status")).received == sent["received"] and s,
-            timeout_s=5.0,
+            timeout_s=WAIT_S,
             what="the plant to receive every command",
         )
         assert counters(status) == sent
@@ -234,17 +231,18 @@ def test_bad_commands_are_counted_and_rejected_while_the_plant_runs(tmp_path):
 def test_watchdog_holds_when_commands_stop_and_rearm_leaves_hold(arm, tmp_path):
     report = tmp_path / "plant.json"
     tau_g = arm.gravity(Q0)
-    with client_session(7702) as session, Procs() as procs:
+    port = free_port()
+    with client_session(port) as session, Procs() as procs:
         c = Client(session)
-        plant = procs.start(*plant_args(7702, "--report", str(report)))
-        c.next_state(timeout_s=15.0)
+        plant = procs.start(*plant_args(port, "--report", str(report)))
+        c.next_state()
         for k in range(30):  # 0.3 s of 100-Hz commands, then silence
             c.cmd.put(command(k, 0.0, tau_g, time.time()))
             t_last = time.monotonic()
             time.sleep(0.01)
         hold = wait_until(
             lambda: next((s for s in c.new_statuses() if s.mode == "HOLD"), None),
-            timeout_s=3.0,
+            timeout_s=WAIT_S,
             what="a HOLD status",
         )
         latency = time.monotonic() - t_last
@@ -252,7 +250,7 @@ def test_watchdog_holds_when_commands_stop_and_rearm_leaves_hold(arm, tmp_path):
         assert hold.hold_reason.startswith("watchdog") and hold.applied == 30
 
         c.cmd.put(command(30, 0.0, tau_g, time.time()))  # a late packet does not leave HOLD
-        wait_until(lambda: c.control("status").held == 1, 3.0, what="the held command")
+        wait_until(lambda: c.control("status").held == 1, WAIT_S, what="the held command")
         drain(c.states)
         assert c.next_state().mode == "HOLD"
 
@@ -260,7 +258,7 @@ def test_watchdog_holds_when_commands_stop_and_rearm_leaves_hold(arm, tmp_path):
         assert rearmed.mode == "INIT" and rearmed.last_applied_seq == -1
         c.cmd.put(command(0, 0.0, tau_g, time.time()))  # a restarted operator, from seq 0
         active = wait_until(
-            lambda: (s := c.control("status")).mode == "ACTIVE" and s, 3.0, what="ACTIVE"
+            lambda: (s := c.control("status")).mode == "ACTIVE" and s, WAIT_S, what="ACTIVE"
         )
         assert active.applied == 31 and active.last_applied_seq == 0
         held = c.control("hold")
@@ -297,21 +295,22 @@ def lockstep_plan(k: int) -> tuple[list[float], str]:
 
 
 @pytest.mark.integration
-def test_lockstep_states_equal_an_in_process_plantcore_bit_for_bit(arm, tmp_path):
+def test_lockstep_states_equal_an_in_process_plant_bit_for_bit(arm, tmp_path):
     rate, duration = 100.0, 1.2
     n_ticks = int(round(duration * rate)) + 1
     report = tmp_path / "plant.json"
-    with client_session(7703) as session, Procs() as procs:
+    port = free_port()
+    with client_session(port) as session, Procs() as procs:
         c = Client(session)
         live = session.liveliness()
         tokens = [live.declare_token(k) for k in (KEYS.operator_alive, KEYS.link_alive)]
         flags = ["--clock", "lockstep", "--wait-for", "operator,link", "--duration", str(duration)]
-        plant = procs.start(*plant_args(7703, *flags, "--report", str(report)))
-        ref = PlantCore(arm, Q0)  # what teleop experiment builds: default physics and gate
+        plant = procs.start(*plant_args(port, *flags, "--report", str(report)))
+        ref = Plant(arm, Q0)  # what teleop experiment builds: default physics and gate
         got, want = [], []
         seq_cmd = 0
         for k in range(n_ticks):
-            state = c.next_state(timeout_s=15.0 if k == 0 else 5.0)
+            state = c.next_state()
             t_k, t_next = k / rate, (k + 1) / rate
             got.append(state)
             want.append((ref.x.copy(), ref.tau_applied.copy(), ref.gate.mode))
@@ -343,7 +342,7 @@ def test_lockstep_states_equal_an_in_process_plantcore_bit_for_bit(arm, tmp_path
             ref.run_until(
                 t_next, [Arrival(r, p, r) for r, p in zip(releases, payloads, strict=True)]
             )
-        assert wait_exit(plant, 10.0) == 0
+        assert wait_exit(plant, WAIT_S) == 0
         del tokens
     for k, (state, (x, tau, mode)) in enumerate(zip(got, want, strict=True)):
         assert np.array_equal(state.q, x[:7]) and np.array_equal(state.qd, x[7:]), k
@@ -361,11 +360,12 @@ def test_lockstep_states_equal_an_in_process_plantcore_bit_for_bit(arm, tmp_path
 
 @pytest.mark.integration
 def test_lockstep_without_batches_is_a_one_line_error(tmp_path):
-    with client_session(7704) as session, Procs() as procs:
+    port = free_port()
+    with client_session(port) as session, Procs() as procs:
         c = Client(session)
-        plant = procs.start(*plant_args(7704, "--clock", "lockstep", "--lockstep-timeout", "1"))
-        assert c.next_state(timeout_s=15.0).seq == 0
-        assert wait_exit(plant, 10.0) == 2
+        plant = procs.start(*plant_args(port, "--clock", "lockstep", "--lockstep-timeout", "1"))
+        assert c.next_state().seq == 0
+        assert wait_exit(plant, WAIT_S) == 2
         status = c.new_statuses()[-1]
     lines = plant.log_text().strip().splitlines()
     assert len(lines) == 1 and "no command batch for tick 0" in lines[0], lines
@@ -385,11 +385,64 @@ def parse(*argv: str) -> argparse.Namespace:
 def test_config_defaults_follow_the_default_run(arm):
     cfg = config_from_args(parse(), arm)
     np.testing.assert_array_equal(cfg.q0, Q0)
-    assert (cfg.clock, cfg.rate_hz, cfg.physics_rate_hz) == ("realtime", 100.0, 1000.0)
-    assert (cfg.max_age_s, cfg.max_gap_s, cfg.status_rate_hz) == (2.0, 0.2, 10.0)
-    assert (cfg.duration_s, cfg.wait_for, cfg.report_path) == (None, (), None)
-    slow = config_from_args(parse("--rate", "50", "--wait-for", "link, viewer"), arm)
-    assert slow.max_gap_s == 0.4 and slow.wait_for == ("link", "viewer")  # 20 periods
+    loop, gate = cfg.loop, cfg.gate
+    assert (loop.clock, loop.rate_hz, cfg.physics.physics_rate_hz) == ("realtime", 100.0, 1000.0)
+    assert (gate.max_age_s, gate.max_gap_s, loop.status_rate_hz) == (2.0, 0.2, 10.0)
+    assert gate.stamp == "wall_s"  # realtime ages commands by their wall_s stamp
+    assert (loop.duration_s, cfg.wait_for, cfg.report_path) == (None, (), None)
+    slow = config_from_args(parse("--rate", "50", "--wait-for", "link,viewer"), arm)
+    assert slow.loop.rate_hz == 50.0 and slow.wait_for == ("link", "viewer")
+    assert slow.gate.max_gap_s == 0.2  # a fixed default, whatever the rate
+    assert config_from_args(parse("--clock", "lockstep"), arm).gate.stamp == "t_s"
+
+
+def test_wait_for_tolerates_spaces_after_commas(arm):
+    cfg = config_from_args(parse("--wait-for", "link, viewer"), arm)
+    assert cfg.wait_for == ("link", "viewer")
+
+
+def help_text(*argv: str) -> str:
+    """The --help of a command, unwrapped (one line per flag)."""
+    env = {**os.environ, "COLUMNS": "1000"}
+    out = subprocess.run(
+        [sys.executable, "-m", "teleop.cli", *argv, "--help"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+@pytest.mark.integration
+def test_help_shows_each_default_from_the_config_dataclasses():
+    """The defaults --help shows are the dataclasses' (written once), not copies in the CLI."""
+    entries: dict[str, str] = {}  # flag -> its help entry (a long flag's help is on the next line)
+    for ln in help_text("plant").splitlines():
+        if ln.startswith("  --"):
+            flag = ln.split()[0]
+            entries[flag] = ln
+        elif ln.startswith("   ") and entries:
+            entries[flag] += " " + ln.strip()
+    want = {
+        "--max-gap": GateConfig().max_gap_s,
+        "--max-age": GateConfig().max_age_s,
+        "--physics-rate": PlantConfig().physics_rate_hz,
+        "--rate": PlantLoopConfig().rate_hz,
+        "--status-rate": PlantLoopConfig().status_rate_hz,
+        "--lockstep-timeout": PlantLoopConfig().lockstep_timeout_s,
+    }
+    assert (want["--max-gap"], want["--max-age"], want["--physics-rate"]) == (0.2, 2.0, 1000.0)
+    for name, value in want.items():
+        assert f"(default: {value})" in entries[name], entries[name]
+
+
+@pytest.mark.parametrize("rate", ["250", "40"])
+def test_an_explicit_max_gap_wins_whatever_the_rate(arm, rate):
+    cfg = config_from_args(parse("--rate", rate), arm)
+    assert cfg.loop.rate_hz == float(rate) and cfg.gate.max_gap_s == GateConfig().max_gap_s
+    assert config_from_args(parse("--rate", rate, "--max-gap", "0.3"), arm).gate.max_gap_s == 0.3
+    assert config_from_args(parse("--max-gap", "0.3", "--rate", rate), arm).gate.max_gap_s == 0.3
 
 
 def test_initial_pose_from_a_waypoint_file_or_the_flag(arm, tmp_path):

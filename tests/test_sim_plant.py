@@ -1,4 +1,4 @@
-"""PlantCore (teleop.sim.core) and its gate: every command's fate, the watchdog, re-arm, HOLD.
+"""Plant (teleop.sim.plant) and its gate: every command's fate, the watchdog, re-arm, HOLD.
 
 Pure and fast: simulated time, payloads built by hand (tests/raw_commands.py).
 """
@@ -10,20 +10,20 @@ import pytest
 from raw_commands import broken, command, tau_with
 
 from teleop.control.integrate import rk4_step
-from teleop.sim.core import Arrival, PlantCore
 from teleop.sim.gate import COUNTERS, GateConfig
+from teleop.sim.plant import Arrival, Plant
 from teleop.trajectory import pick_and_place
 
 Q0 = pick_and_place().derivative(0.0, 0)
 WALL0 = 1.7e9  # a Unix time, for the realtime (wall_s) stamp
 
 
-def fates_of(core: PlantCore) -> list[tuple[str, int | None]]:
+def fates_of(core: Plant) -> list[tuple[str, int | None]]:
     return [(fate, seq) for _, fate, seq in core.fates]
 
 
-def make_core(arm, **gate) -> PlantCore:
-    core = PlantCore(arm, Q0, gate=GateConfig(**gate))
+def make_core(arm, **gate) -> Plant:
+    core = Plant(arm, Q0, gate=GateConfig(**gate))
     core.record_fates = True
     return core
 
@@ -33,12 +33,12 @@ def at(t_s: float, payload: bytes) -> Arrival:
     return Arrival(t_s, payload, t_s)
 
 
-def offer(core: PlantCore, *payloads: bytes) -> None:
+def offer(core: Plant, *payloads: bytes) -> None:
     """Deliver payloads now (plant time = aging time)."""
     core.run_until(core.t_s, [Arrival(core.t_s, p, core.t_s) for p in payloads])
 
 
-def assert_accounting(core: PlantCore) -> None:
+def assert_accounting(core: Plant) -> None:
     c = core.gate.state.counters
     assert c["received"] == c["applied"] + c["stale"] + c["out_of_order"] + c["invalid"] + c["held"]
 

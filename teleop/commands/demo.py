@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from teleop.clock import ClockMode
-from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.errors import ConfigError
+from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:

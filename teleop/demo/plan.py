@@ -12,13 +12,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop.clock import ClockMode
-from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.errors import ConfigError
+from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
 
 ROLES = ("plant", "link", "viewer", "operator")  # start order
 VIEWER_NICENESS = 10
 DEFAULT_BASE_PORT = 7447
+#: The lockstep plant waits this long for the other three to come up (each loads the arm model)
+#: and then for each batch, in wall [s]: generous, for a loaded machine.
+LOCKSTEP_WAIT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -103,8 +106,8 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
             "plant", *clock, *rate, "--physics-rate", repr(s.plant.physics_rate_hz),
             "--max-gap", repr(s.gate.max_gap_s), "--max-age", repr(s.gate.max_age_s),
             "--report", str(run / "plant_report.json"), *waypoints,
-            *(("--duration", repr(settings.duration_s), "--wait-for", "operator,link,viewer")
-              if lockstep else ()),
+            *(("--duration", repr(settings.duration_s), "--wait-for", "operator,link,viewer",
+               "--lockstep-timeout", repr(LOCKSTEP_WAIT_S)) if lockstep else ()),
         ),
         "link": (
             "link", *clock, *rate, "--seed", str(s.link_seed),

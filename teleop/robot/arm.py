@@ -3,8 +3,8 @@
 Implements the paper's model (1)-(3): M(q) q̈ + N(q, q̇) = τ with N = C(q, q̇) q̇ + G(q). The URDF
 gives every arm joint a viscous damping of 0.7 N·m·s/rad, which Pinocchio's ``aba``/``rnea``
 ignore; it is added here to N (so N = C q̇ + G + d ⊙ q̇) and to the forward dynamics, for the
-plant and the controller's model alike (docs/numerics.md, "Joint damping": without it the paper's Fig. 2
-ordering does not reproduce).
+plant and the controller's model alike (docs/numerics.md, "Joint damping": without it the
+paper's Fig. 2 ordering does not reproduce).
 """
 
 from __future__ import annotations

@@ -158,7 +158,7 @@ def _parser(hint: Any, path: str) -> Callable[[str], object]:
         item = _parser(args[0], path)
 
         def parse_tuple(text: str) -> tuple:
-            return tuple(item(t) for t in text.split(",")) if text else ()
+            return tuple(item(t.strip()) for t in text.split(",") if t.strip())
 
         parse_tuple.__name__ = f"comma-separated {getattr(item, '__name__', 'value')}"
         return parse_tuple
