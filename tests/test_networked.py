@@ -261,7 +261,8 @@ def test_f_reordering_link_never_makes_the_plant_apply_out_of_order():
                     "delay_s=0.2", "--set", "jitter=normal", "--set", "jitter_std_s=0.02",
                     "--set", "reorder=true", "--seed", "7", name="link")  # fmt: skip
         procs.start("operator", "--delay", "0.2", "--initial-estimate", "0.2",
-                    "--controller", "fixed", "--listen", ep(port + 2), "--connect", ep(port), "--connect", ep(port + 1),
+                    "--controller", "fixed", "--listen", ep(port + 2), "--connect", ep(port),
+                    "--connect", ep(port + 1),
                     "--connect", ep(port + 9), name="operator")  # fmt: skip
         wait_until(lambda: len(watcher.telemetry) > 300, WAIT_S, what="3 s of operator ticks")
         st = watcher.plant("status")

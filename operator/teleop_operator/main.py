@@ -13,8 +13,8 @@ import sys
 from dataclasses import fields, replace
 
 from teleop.clock import ClockMode, WallClock
-from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.errors import ConfigError, TeleopError
+from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
 from teleop.messages import Keys
 from teleop.settings.flags import add_flags, build
