@@ -26,7 +26,7 @@ import pytest
 import rerun as rr
 import zenoh
 from ports import free_ports
-from procs import wait_until
+from procs import Procs, wait_until
 from rerun.chunk import RrdReader
 
 from teleop.errors import ConfigError
@@ -208,53 +208,6 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
     return published
 
 
-class Viewer:
-    """One ``python -m teleop_viewer`` process, its output captured to a file; always stopped.
-
-    Use as a context manager: on exit a process still running gets SIGINT, then SIGKILL.
-    """
-
-    def __init__(self, log: Path, *args: str) -> None:
-        self.log = log
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        with open(log, "wb") as out:  # the child keeps its own copy of the descriptor
-            self.popen = subprocess.Popen(
-                [sys.executable, "-m", "teleop_viewer", *args],
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=env,
-            )
-
-    def __enter__(self) -> Viewer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.popen.poll() is None:  # the test ended early: no verdict on how it stops
-            self.popen.send_signal(signal.SIGINT)
-            try:
-                self.popen.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait()
-
-    def log_text(self) -> str:
-        """What the process printed so far (stdout and stderr interleaved)."""
-        return self.log.read_text(errors="replace") if self.log.exists() else ""
-
-    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
-        """Send ``sig``, wait for the exit code; SIGKILL and AssertionError if it hangs."""
-        if self.popen.poll() is None:
-            self.popen.send_signal(sig)
-            try:
-                self.popen.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait()
-                raise AssertionError(f"viewer did not exit in {timeout_s} s of {sig}") from None
-        return self.popen.returncode
-
-
 def received_so_far(path: Path) -> dict[str, int]:
     """The viewer's latest ``/viewer/received/<key>`` counts in its .rrd, still being written."""
     if not path.exists():
@@ -300,7 +253,8 @@ def recorded(tmp_path_factory):
             "--recording-id", "viewer-test", "--serve", "--web-port", str(web_port),
             "--grpc-port", str(grpc_port))
     # fmt: on
-    with Viewer(folder / "viewer.log", *args) as viewer:
+    with Procs() as procs:
+        viewer = procs.start("viewer", *args, name="viewer")
         with open_session(ZenohConfig(connect=(endpoint,))) as session:
             wait_for_liveliness(session, [keys.viewer_alive], timeout_s=START_S)
             with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=30) as page:
@@ -314,7 +268,7 @@ def recorded(tmp_path_factory):
                 what=f"the viewer's counters to reach {dict(published)}",
             )
         t0 = time.monotonic()
-        code = viewer.stop(timeout_s=30.0)
+        code = procs.stop(viewer, timeout_s=30.0)
         stop_s = time.monotonic() - t0
         log = viewer.log_text()
     return {
@@ -455,16 +409,13 @@ def test_duration_and_sigterm_stop_cleanly(tmp_path):
     timed, termed = tmp_path / "timed.rrd", tmp_path / "termed.rrd"
     common = ("--arm-rate", "0", "--prefix", PREFIX)
     port_a, port_b = free_ports(2)
-    # fmt: off
-    with (
-        Viewer(tmp_path / "a.log", "--listen", f"tcp/127.0.0.1:{port_a}", "--save", str(timed),
-               "--duration", "1.0", *common) as a,
-        Viewer(tmp_path / "b.log", "--listen", f"tcp/127.0.0.1:{port_b}", "--save", str(termed),
-               *common) as b,
-    ):
-        # fmt: on
+    with Procs() as procs:
+        a = procs.start("viewer", "--listen", f"tcp/127.0.0.1:{port_a}", "--save", str(timed),
+                        "--duration", "1.0", *common, name="a")  # fmt: skip
+        b = procs.start("viewer", "--listen", f"tcp/127.0.0.1:{port_b}", "--save", str(termed),
+                        *common, name="b")  # fmt: skip
         wait_until(lambda: "recording" in b.log_text(), START_S, what="viewer ready")
-        assert b.stop(sig=signal.SIGTERM) == 0, b.log_text()
+        assert procs.stop(b, sig=signal.SIGTERM) == 0, b.log_text()
         assert a.popen.wait(timeout=START_S) == 0, a.log_text()
     for path in (timed, termed):
         assert has_blueprint(path)  # a footer and a layout: the file was closed properly

@@ -1,7 +1,7 @@
 """The viewer's settings: frozen values, built from the flags at the process edge (``main``).
 
-Every default is written here once; the flags of :mod:`teleop_viewer.main` take theirs from
-these fields. Errors name the field (``main`` turns the field into the flag the user typed).
+Every default is written here once, with its flag (:mod:`teleop.settings.flags`): ``--help``
+shows it, and an error names the flag the user typed.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from pathlib import Path
 
 from teleop.clock import ClockMode
 from teleop.errors import ConfigError
+from teleop.settings.flags import flag
 
 CLOCKS: tuple[str, ...] = tuple(mode.value for mode in ClockMode)
 """The ``clock`` values: the processes' clock modes (``realtime``, ``lockstep``)."""
@@ -48,7 +49,13 @@ class LoopConfig:
             ``seq`` gaps (``/viewer/missed/<key>``).
     """
 
-    duration_s: float | None = None
+    duration_s: float | None = flag(
+        None,
+        name="--duration",
+        metavar="S",
+        help="stop after this many wall seconds",
+        show_default="never",
+    )
     flush_interval_s: float = 0.1
     counters_interval_s: float = 1.0
     poll_interval_s: float = 0.005
@@ -85,21 +92,39 @@ class ViewerConfig:
         loop: The loop's timers and sizes.
     """
 
-    save_path: Path = Path("recordings/live.rrd")
-    clock: str = "realtime"
-    arm_rate_hz: float = 20.0
-    recording_id: str | None = None
-    serve: bool = False
-    web_port: int = 9090
-    grpc_port: int = 9876
-    bind_ip: str = "127.0.0.1"
-    spawn: bool = False
-    viewer_port: int = 9876
+    save_path: Path = flag(
+        Path("recordings/live.rrd"), name="--save", metavar="FILE", help="recording to write"
+    )
+    clock: ClockMode = flag(
+        ClockMode.REALTIME,
+        help="lockstep: sim_time = the plant's t_s; realtime: sim_time = wall_s - offset of "
+        "the operator's clock (learned from its first telemetry)",
+    )
+    arm_rate_hz: float = flag(
+        20.0, name="--arm-rate", metavar="HZ", help="3D arm frame rate on sim_time [Hz] (0: none)"
+    )
+    recording_id: str | None = flag(
+        None, name="--recording-id", help="Rerun recording id", show_default="a fresh UUID"
+    )
+    serve: bool = flag(
+        False, help="also host a gRPC server and a web viewer (headless hosts); prints the URL"
+    )
+    web_port: int = flag(9090, name="--web-port", help="web viewer port")
+    grpc_port: int = flag(9876, name="--grpc-port", help="gRPC server port")
+    bind_ip: str = flag(
+        "127.0.0.1",
+        name="--bind",
+        metavar="IP",
+        help="address the gRPC server binds (0.0.0.0 to share)",
+    )
+    spawn: bool = flag(False, help="also stream to a native viewer (needs a display)")
+    viewer_port: int = flag(9876, name="--viewer-port", help="native viewer's gRPC port")
     loop: LoopConfig = field(default_factory=LoopConfig)
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
             raise ConfigError("clock", self.clock, f"must be one of {', '.join(CLOCKS)}")
+        object.__setattr__(self, "clock", ClockMode(self.clock))
         if not (math.isfinite(self.arm_rate_hz) and self.arm_rate_hz >= 0):
             raise ConfigError("arm_rate_hz", self.arm_rate_hz, "must be >= 0 [Hz] (0: no 3D)")
         if self.recording_id is not None and not self.recording_id:

@@ -16,8 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from teleop.errors import ConfigError, TeleopError
-from teleop_viewer.config import CLOCKS, LoopConfig, ViewerConfig
+from teleop.errors import TeleopError
+from teleop.settings.flags import add_flags, build
+from teleop_viewer.config import ViewerConfig
 
 if TYPE_CHECKING:
     from teleop.clock import Clock
@@ -30,75 +31,10 @@ DESCRIPTION = (
     "it with `rerun FILE`). Stops on Ctrl-C, SIGTERM or --duration."
 )
 
-#: ViewerConfig / LoopConfig field -> the flag that sets it, so that errors name what was typed.
-FIELD_FLAGS = {
-    "save_path": "--save",
-    "clock": "--clock",
-    "arm_rate_hz": "--arm-rate",
-    "recording_id": "--recording-id",
-    "web_port": "--web-port",
-    "grpc_port": "--grpc-port",
-    "bind_ip": "--bind",
-    "viewer_port": "--viewer-port",
-    "duration_s": "--duration",
-}
-
 
 def add_viewer_flags(p: argparse.ArgumentParser) -> None:
-    """The viewer's flags, defaults from :class:`ViewerConfig` (Zenoh's are added apart)."""
-    d = ViewerConfig()
-    p.add_argument(
-        "--save",
-        type=Path,
-        default=d.save_path,
-        metavar="FILE",
-        help=f"recording to write (default {d.save_path})",
-    )
-    p.add_argument(
-        "--serve",
-        action="store_true",
-        help="also host a gRPC server and a web viewer (headless hosts); prints the URL",
-    )
-    p.add_argument(
-        "--web-port", type=int, default=d.web_port, help=f"web viewer port (default {d.web_port})"
-    )
-    p.add_argument(
-        "--grpc-port",
-        type=int,
-        default=d.grpc_port,
-        help=f"gRPC server port (default {d.grpc_port})",
-    )
-    p.add_argument(
-        "--bind",
-        default=d.bind_ip,
-        metavar="IP",
-        help=f"address the gRPC server binds (default {d.bind_ip}; 0.0.0.0 to share)",
-    )
-    p.add_argument(
-        "--spawn", action="store_true", help="also stream to a native viewer (needs a display)"
-    )
-    p.add_argument(
-        "--viewer-port",
-        type=int,
-        default=d.viewer_port,
-        help=f"native viewer's gRPC port (default {d.viewer_port})",
-    )
-    p.add_argument(
-        "--clock",
-        choices=CLOCKS,
-        default=d.clock,
-        help="lockstep: sim_time = the plant's t_s; realtime: sim_time = wall_s - offset of "
-        f"the operator's clock (learned from its first telemetry). Default {d.clock}",
-    )
-    p.add_argument(
-        "--arm-rate",
-        type=float,
-        default=d.arm_rate_hz,
-        metavar="HZ",
-        help=f"3D arm frame rate on sim_time [Hz] (default {d.arm_rate_hz:g}; 0: no 3D arm)",
-    )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after this many wall seconds")
-    p.add_argument("--recording-id", help="Rerun recording id (default: a fresh UUID)")
+    """The viewer's flags, from :class:`ViewerConfig` (Zenoh's are added apart)."""
+    add_flags(p, ViewerConfig)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -121,24 +57,7 @@ def config_from_args(args: argparse.Namespace) -> ViewerConfig:
     Raises:
         ConfigError: naming the flag that holds a bad value.
     """
-    try:
-        return ViewerConfig(
-            save_path=args.save,
-            clock=args.clock,
-            arm_rate_hz=args.arm_rate,
-            recording_id=args.recording_id,
-            serve=args.serve,
-            web_port=args.web_port,
-            grpc_port=args.grpc_port,
-            bind_ip=args.bind,
-            spawn=args.spawn,
-            viewer_port=args.viewer_port,
-            loop=LoopConfig(duration_s=args.duration),
-        )
-    except ConfigError as exc:
-        if exc.field in FIELD_FLAGS:
-            raise ConfigError(FIELD_FLAGS[exc.field], exc.value, exc.requirement) from None
-        raise
+    return build(ViewerConfig, args)
 
 
 def run_command(args: argparse.Namespace) -> int:
