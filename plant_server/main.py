@@ -20,7 +20,7 @@ from pathlib import Path
 
 from plant_server.config import PEERS, PlantServerConfig, default_pose
 from teleop.clock import ClockMode, WallClock
-from teleop.errors import ConfigError, TeleopError
+from teleop.errors import ConfigError
 from teleop.loop.plant import (
     INBOX_CAPACITY,
     PlantNode,
@@ -29,9 +29,9 @@ from teleop.loop.plant import (
 )
 from teleop.messages import Keys
 from teleop.robot.arm import ArmModel
-from teleop.settings.flags import add_flags, build
+from teleop.settings.flags import add_flags, build, check_output
 from teleop.sim.plant import Plant
-from teleop.transport.signals import Terminated, install_termination_handlers
+from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     ZenohTransport,
     add_zenoh_flags,
@@ -85,12 +85,7 @@ def config_from_args(args: argparse.Namespace, arm: ArmModel) -> PlantServerConf
     )
     stamp = "t_s" if config.loop.clock is ClockMode.LOCKSTEP else "wall_s"
     config = replace(config, gate=replace(config.gate, stamp=stamp))
-    if config.report_path is not None:  # fail now, not at the end
-        try:
-            config.report_path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            msg = f"cannot create its folder: {exc.strerror}"
-            raise ConfigError("--report", str(config.report_path), msg) from None
+    check_output(config.report_path, "--report")
     return config
 
 
@@ -134,8 +129,8 @@ def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict
     """
     wall0, cpu0 = time.monotonic(), time.process_time()
     loop = config.loop
-    transport = ZenohTransport(session, WallClock())
     clock = WallClock()
+    transport = ZenohTransport(session, clock)
     node = PlantNode(
         Plant(arm, config.q0, config.physics, config.gate), loop, keys, transport, clock
     )
@@ -143,8 +138,8 @@ def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict
     inbox = transport.subscribe([cmd_key], INBOX_CAPACITY)
     queries = transport.queryable(keys.plant_control)
     transport.announce(keys.plant_alive)
-    error: TeleopError | None = None
-    try:
+
+    def loop_to_end() -> None:
         node.publish_status()
         if config.wait_for:
             peers = [getattr(keys, f"{name}_alive") for name in config.wait_for]
@@ -154,13 +149,9 @@ def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict
         else:
             clock.origin = time.monotonic()  # plant time 0 is now
             run_realtime(node, inbox, queries)
-        reason = node.end_reason or "duration"
-    except Terminated:
-        reason = "SIGTERM"
-    except KeyboardInterrupt:
-        reason = "SIGINT"
-    except TeleopError as exc:
-        error, reason = exc, f"error: {exc}"
+
+    stopped, error = run_to_stop(loop_to_end)
+    reason = stopped or node.end_reason or "duration"
     with contextlib.suppress(Exception):  # a closing network must not lose the report
         node.stop(reason)
     report = node.report(reason, time.monotonic() - wall0, time.process_time() - cpu0)

@@ -16,12 +16,12 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from teleop.clock import ClockMode, WallClock
-from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.errors import ConfigError, DecodeError
 from teleop.loop.link import COMMAND, LinkNode, one_line, run_lockstep, run_realtime
 from teleop.messages import ENCODING, Keys, LinkControl, decode, encode
-from teleop.settings.flags import add_flags, build
+from teleop.settings.flags import add_flags, build, check_output
 from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
-from teleop.transport.signals import install_termination_handlers
+from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
     ZenohConfig,
@@ -118,15 +118,9 @@ def _client_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout", type=float, default=2.0, metavar="S", help="wait this long for a link (2)"
     )
-    add_zenoh_flags(parser)
     # A zenoh flag given before the action (teleop link --connect X set ...) must survive:
     # argparse copies every default of the action's parser over the values parsed before it.
-    probe = argparse.ArgumentParser(add_help=False)
-    add_zenoh_flags(probe)
-    zenoh_dests = {a.dest for a in probe._actions}
-    for action in parser._actions:
-        if action.dest in zenoh_dests:
-            action.default = argparse.SUPPRESS
+    add_zenoh_flags(parser, defaults=False)
 
 
 # -- the process -----------------------------------------------------------------------------------
@@ -147,12 +141,7 @@ def config_from_args(args: argparse.Namespace) -> LinkProcessConfig:
     state = config_from_settings(resolve_trace_file(parse_assignments(args.state_settings)))
     config = build(LinkProcessConfig, args)
     config = replace(config, loop=replace(config.loop, command=command, state=state))
-    if config.report_path is not None:  # fail now, not at the end
-        try:
-            config.report_path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            msg = f"cannot create its folder: {exc.strerror}"
-            raise ConfigError("--report", str(config.report_path), msg) from None
+    check_output(config.report_path, "--report")
     return config
 
 
@@ -180,13 +169,9 @@ def serve(session, keys: Keys, config: LinkProcessConfig) -> dict[str, object]:
         file=sys.stderr,
         flush=True,
     )
-    error: TeleopError | None = None
-    try:
-        (run_lockstep if lockstep else run_realtime)(node, inbox, queries)
-    except KeyboardInterrupt:  # SIGINT/SIGTERM (Terminated): the normal way to stop
-        pass
-    except TeleopError as exc:
-        error = exc
+    # SIGINT/SIGTERM are the normal way to stop a link.
+    loop = run_lockstep if lockstep else run_realtime
+    _, error = run_to_stop(lambda: loop(node, inbox, queries))
     report = node.report()
     cmd = report["channels"][COMMAND]
     print(

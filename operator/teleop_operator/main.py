@@ -12,13 +12,15 @@ import json
 import sys
 from dataclasses import fields, replace
 
+import zenoh
+
 from teleop.clock import ClockMode, WallClock
 from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
 from teleop.messages import Keys
-from teleop.settings.flags import add_flags, build
-from teleop.transport.signals import Terminated, install_termination_handlers
+from teleop.settings.flags import add_flags, build, check_output
+from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
     Qos,
@@ -78,6 +80,8 @@ def run_command(args: argparse.Namespace) -> int:
 
     install_termination_handlers()
     config = config_from_args(args)
+    check_output(config.trace_path, "--trace")
+    check_output(config.stats_path, "--stats")
     s = config.scenario
     arm = load_arm()
     trajectory = reference_for(s)
@@ -96,7 +100,7 @@ def run_command(args: argparse.Namespace) -> int:
     error: TeleopError | None = None
     with open_session(zenoh_config_from_args(args)) as session:
         qos = {
-            keys.command_raw: Qos(priority=_real_time()),
+            keys.command_raw: Qos(priority=zenoh.Priority.REAL_TIME),
             keys.controller_telemetry: LOSSY,
         }
         transport = ZenohTransport(session, clock, qos)
@@ -104,32 +108,20 @@ def run_command(args: argparse.Namespace) -> int:
         state_key = keys.state_lockstep if lockstep else keys.state
         inbox = transport.subscribe([state_key, keys.plant_status])
         transport.announce(keys.operator_alive)
-        try:
-            (run_lockstep if lockstep else run_realtime)(node, inbox)
-            end = node.end_reason or "duration"
-        except Terminated:
-            end = "SIGTERM"
-        except KeyboardInterrupt:
-            end = "SIGINT"
-        except TeleopError as exc:
-            error, end = exc, f"error: {exc}"
+        stopped, error = run_to_stop(
+            lambda: (run_lockstep if lockstep else run_realtime)(node, inbox)
+        )
+        end = stopped or node.end_reason or "duration"
     summary = {**node.report(), "end_reason": end}
     if config.trace_path is not None and node.stats.ticks:
         node.write_trace(config.trace_path)
     if config.stats_path is not None:
-        config.stats_path.parent.mkdir(parents=True, exist_ok=True)
         config.stats_path.write_text(json.dumps(summary, indent=2) + "\n")
     short = {k: v for k, v in summary.items() if k not in ("command_seq", "state_seq")}
     print(f"operator: {json.dumps(short)}", file=sys.stderr)
     if error is not None:
         raise error
     return 0
-
-
-def _real_time():
-    import zenoh
-
-    return zenoh.Priority.REAL_TIME
 
 
 def main(argv: list[str] | None = None) -> int:

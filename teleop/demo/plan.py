@@ -116,7 +116,7 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
         ),
         "viewer": ("viewer", *clock, "--save", str(run / "recording.rrd"), *settings.viewer_args),
         "operator": (
-            "operator", *clock, *scenario_argv_for_operator(s),
+            "operator", *clock, *scenario_argv(s, links=False),
             "--trace", str(run / "operator_timeseries.csv"),
             "--stats", str(run / "operator_stats.json"),
         ),
@@ -126,11 +126,6 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
                     settings.prefix)
         for i, role in enumerate(ROLES)
     ]  # fmt: skip
-
-
-def scenario_argv_for_operator(s: Scenario) -> list[str]:
-    """The scenario's flags without the link's (the operator does not need them)."""
-    return [a for a in scenario_argv(s) if not a.startswith(("--link-set", "--state-link-set"))]
 
 
 #: The demo as docker-compose runs it: realtime paper-under, outputs under /app/recordings.

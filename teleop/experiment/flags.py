@@ -78,11 +78,12 @@ def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
     return out
 
 
-def scenario_argv(s: Scenario) -> list[str]:
-    """Flags that rebuild ``s`` in another process (link settings included)."""
+def scenario_argv(s: Scenario, links: bool = True) -> list[str]:
+    """Flags that rebuild ``s`` in another process; without the links' if not ``links``."""
     argv = to_argv(Scenario, s, skip=("name", "link", "state_link"))
-    argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--link-set", s.link))]
-    argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--state-link-set", s.state_link))]
+    if links:
+        argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--link-set", s.link))]
+        argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--state-link-set", s.state_link))]
     return argv
 
 

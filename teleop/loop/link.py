@@ -54,7 +54,7 @@ from teleop.messages import (
 from teleop.settings.flags import flag
 from teleop.settings.link import apply_settings, settings_of, wire_settings
 from teleop.stats import summary
-from teleop.transport.base import Inbox, Queries, Sample
+from teleop.transport.base import Inbox, Queries, Sample, Transport
 
 COMMAND = "command"
 STATE = "state"
@@ -170,7 +170,9 @@ class LinkNode:
         clock: Realtime: receive, release and forward times. Both: the ``wall_s`` stamps.
     """
 
-    def __init__(self, config: LinkLoopConfig, keys: Keys, transport, clock: Clock) -> None:
+    def __init__(
+        self, config: LinkLoopConfig, keys: Keys, transport: Transport, clock: Clock
+    ) -> None:
         self.config = config
         self.keys = keys
         self.transport = transport

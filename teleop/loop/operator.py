@@ -155,7 +155,7 @@ class OperatorNode:
         self.controller: DelayAdaptiveController | None = None
         self.state: JointState | None = None
         self.end_reason: str | None = None
-        self.duration_s = config.duration_s or trajectory.duration_s
+        self.duration_s = self._duration_s()
         self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
         self._seq = 0
 
@@ -163,6 +163,15 @@ class OperatorNode:
     def done(self) -> bool:
         """True once the run has ended (its last tick, or the plant stopped)."""
         return self.end_reason is not None
+
+    def _duration_s(self) -> float:
+        return self.config.duration_s or self.trajectory.duration_s
+
+    def go_to_start(self) -> None:
+        """Realtime: prepend a move from the pose held to the reference's start, if needed."""
+        assert self.state is not None
+        self.trajectory = with_go_to_start(self.trajectory, self.state.q, self.config.go_to_start_s)
+        self.duration_s = self._duration_s()
 
     # -- states ----------------------------------------------------------------------------------
 
@@ -184,7 +193,7 @@ class OperatorNode:
         if self.done:
             return
         if sample.key == self.keys.plant_status:
-            self._on_status(sample.payload)
+            self.on_status(sample.payload)
             return
         batch = decode(sample.payload, expected=StateBatch)
         for payload in batch.states:
@@ -194,7 +203,8 @@ class OperatorNode:
         if batch.seq >= self.n_ticks - 1:
             self.end_reason = "duration"
 
-    def _on_status(self, payload: bytes) -> None:
+    def on_status(self, payload: bytes) -> None:
+        """A PlantStatus: STOPPED ends the run."""
         try:
             status = decode(payload, expected=PlantStatus)
         except DecodeError:
@@ -283,7 +293,7 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
         taken = False
         while sample is not None:
             if sample.key == node.keys.plant_status:
-                node._on_status(sample.payload)
+                node.on_status(sample.payload)
             else:
                 if taken:
                     node.stats.skipped_states += 1
@@ -293,8 +303,7 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
             continue
         if node.controller is None:
             origin_s = clock.now_s()
-            node.trajectory = with_go_to_start(node.trajectory, node.state.q, cfg.go_to_start_s)
-            node.duration_s = cfg.duration_s or node.trajectory.duration_s
+            node.go_to_start()
         t = clock.now_s() - origin_s
         if t > node.duration_s:
             node.end_reason = "duration"

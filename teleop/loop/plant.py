@@ -159,7 +159,7 @@ class PlantNode:
         self.batches_invalid = 0
         self.queries = 0
         self.tick = 0
-        self._statuses = Schedule(config.status_rate_hz)
+        self.statuses = Schedule(config.status_rate_hz)
 
     @property
     def mode(self) -> str:
@@ -232,7 +232,7 @@ class PlantNode:
         t_k = float(self.tick) / self.config.rate_hz  # the floats of np.arange(n) / rate
         if not self.publish_state(t_k):
             return
-        if self._statuses.due(t_k):
+        if self.statuses.due(t_k):
             self.publish_status()
 
     def on_sample(self, sample: Sample) -> None:
@@ -357,7 +357,7 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
     states.due(plant.t_s)
     node.publish_state(plant.t_s)
     while plant.t_s < end - TIME_TOL_S and not node.done:
-        due = min(states.next_s, node._statuses.next_s, end)
+        due = min(states.next_s, node.statuses.next_s, end)
         first = inbox.get(max(due - clock.now_s(), 0.0))
         now = min(clock.now_s(), end)
         plant.run_until(now, node.arrivals(inbox, first, now))
@@ -368,7 +368,7 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
             node.max_lag_s = max(node.max_lag_s, lag)
         if states.due(plant.t_s):
             node.publish_state(plant.t_s)
-        if node._statuses.due(plant.t_s):
+        if node.statuses.due(plant.t_s):
             node.publish_status()
     if node.end_reason is None:
         node.end_reason = "duration"

@@ -237,6 +237,21 @@ def _apply(cls: type, obj: Any, values: dict[str, object], prefix: str = "") -> 
         raise
 
 
+def check_output(path: Path | None, flag: str) -> None:
+    """Fail at start, not at exit, when the folder of an output file cannot be made.
+
+    Raises:
+        ConfigError: naming ``flag``.
+    """
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f"cannot create its folder: {exc.strerror}"
+        raise ConfigError(flag, str(path), msg) from None
+
+
 def build(cls: type[T], args: argparse.Namespace, base: T | None = None) -> T:
     """``base`` (default: ``cls()``) with every flag that was given applied.
 

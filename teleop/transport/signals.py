@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import signal
+from collections.abc import Callable
 from types import FrameType
+
+from teleop.errors import TeleopError
 
 
 class Terminated(KeyboardInterrupt):
@@ -22,3 +25,22 @@ def install_termination_handlers() -> None:
     """
     signal.signal(signal.SIGTERM, _raise)
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def run_to_stop(loop: Callable[[], object]) -> tuple[str | None, TeleopError | None]:
+    """Run a process's loop; how it stopped, for its report.
+
+    Returns:
+        (None, None) when the loop returned; ("SIGTERM" or "SIGINT", None) when a signal
+        stopped it; (``"error: <message>"``, the error) when it failed, for the caller to raise
+        once its report is written.
+    """
+    try:
+        loop()
+    except Terminated:
+        return "SIGTERM", None
+    except KeyboardInterrupt:
+        return "SIGINT", None
+    except TeleopError as exc:
+        return f"error: {exc}", exc
+    return None, None

@@ -82,38 +82,31 @@ class ZenohConfig:
         return conf
 
 
-def add_zenoh_flags(parser: argparse.ArgumentParser) -> None:
-    """The Zenoh flags every process takes (as in the zenoh-python examples)."""
+def add_zenoh_flags(parser: argparse.ArgumentParser, defaults: bool = True) -> None:
+    """The Zenoh flags every process takes (as in the zenoh-python examples).
+
+    Args:
+        parser: Where to add them.
+        defaults: False for a sub-action's parser (``teleop link set``): its flags then set
+            only what is given after the action, so the same flags given before it survive.
+    """
+
+    def default(value: object) -> object:
+        return value if defaults else argparse.SUPPRESS
+
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh mode")
-    g.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to connect to (repeatable)",
-    )
-    g.add_argument(
-        "--config",
-        dest="zenoh_config",
-        metavar="FILE",
-        help=f"zenoh JSON5 config file (env {ENV_CONFIG})",
-    )
-    g.add_argument(
-        "--cfg",
-        action="append",
-        default=[],
-        metavar="KEY:VALUE",
-        help="override one zenoh config key with a JSON5 value (repeatable)",
-    )
-    g.add_argument("--prefix", default="teleop/baxter", help="key-expression prefix")
+    g.add_argument("--mode", choices=("peer", "client"), default=default("peer"),
+                   help="zenoh mode (default: peer)")  # fmt: skip
+    g.add_argument("--listen", action="append", default=default([]), metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")  # fmt: skip
+    g.add_argument("--connect", action="append", default=default([]), metavar="ENDPOINT",
+                   help="endpoint to connect to (repeatable)")  # fmt: skip
+    g.add_argument("--config", dest="zenoh_config", default=default(None), metavar="FILE",
+                   help=f"zenoh JSON5 config file (env {ENV_CONFIG})")  # fmt: skip
+    g.add_argument("--cfg", action="append", default=default([]), metavar="KEY:VALUE",
+                   help="override one zenoh config key, JSON5 value (repeatable)")  # fmt: skip
+    g.add_argument("--prefix", default=default("teleop/baxter"),
+                   help="key-expression prefix (default: teleop/baxter)")  # fmt: skip
 
 
 def _split_env(name: str) -> tuple[str, ...]:
