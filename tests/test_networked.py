@@ -79,11 +79,9 @@ def assert_same_trace(a: RunTrace, b: RunTrace) -> None:
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
 
 
-@pytest.mark.parametrize(
-    ("name", "args"), [("custom", BOTH_PATHS), ("paper-under", ("paper-under",))],
-    ids=["both-paths-impaired", "paper-under"],
-)  # fmt: skip
-def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path, name, args):
+def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path):
+    """Both paths impaired at once; the paper presets' runs are pinned in tests/test_paper.py."""
+    name, args = "custom", BOTH_PATHS
     exp = experiment(tmp_path / "exp", *args)
     assert exp.returncode == 0, exp.stderr
     out = demo(tmp_path / "demo", *args, "--clock", "lockstep", "--no-figures", "--name", "run")
@@ -96,11 +94,8 @@ def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path, n
     assert plant["received"] == cmd["delivered"] + metrics["link"]["channels"]["command"].get(
         "duplicated", 0
     )
-    if name == "custom":
-        assert cmd["dropped"] > 0  # the loss really happened, in both runs alike
-        assert got.delay_true_s[-1] == pytest.approx(0.6 + 0.05)  # ramp end + state delay
-    else:
-        assert plant["applied"] == plant["received"] > 0 and cmd["dropped"] == 0
+    assert cmd["dropped"] > 0  # the loss really happened, in both runs alike
+    assert got.delay_true_s[-1] == pytest.approx(0.6 + 0.05)  # ramp end + state delay
 
 
 def test_b_realtime_demo_converges_tracks_and_records(tmp_path):

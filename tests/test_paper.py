@@ -75,3 +75,28 @@ def test_no_predictor_baseline_is_worse(arm):
     assert not s.controller.predicts and not s.controller.adapts
     m = metrics_of(arm, run(arm, s, pick_and_place()))
     assert m["diverged"] or m["max_error_rad"] > 0.5
+
+
+#: SHA-256 of every column but the compute time (the float64 table of RunTrace.as_table()
+#: without its last column) of the paper's runs as the implementation before "one loop for every
+#: clock" (commit 4012a68) wrote them on the project's machine. The refactor must not change one
+#: bit. A different CPU or numerics library may change the last bits of some float; then this
+#: test says so, and the figures of tests above still judge the physics.
+REFERENCE_SHA256 = {
+    ("paper-under", 0): "40f73e52b8a9b73a3408d6394e1da804182e807e38ee626f5c9fd89cf8e17e4f",
+    ("paper-over", 0): "a986e8fd0972d0b8764c3b4313d44fbd70d824eab99e73e3012bbf7e58a2533c",
+    ("paper-fixed", 0): "aea99f361da976836e7d45eda03decc02f1e5ee21c829cad3cde1a2971191e4b",
+    ("paper-fixed", 1): "b56e168618e285e6be1af1e7419e9855cf77ca663829b0840a7c4af41595a581",
+    ("paper-fixed", 2): "f5f88624c69926677141cdcb58d16254f349c3452a78cc4acd8fdebc0fc91e3b",
+    ("paper-fixed", 3): "defb61d3e7125ca17e453ff27c47790120c8f2f9c5ef18d666dfec6f270489b8",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("preset_name", "index"), list(REFERENCE_SHA256))
+def test_paper_runs_are_bit_identical_to_the_previous_implementation(paper_run, preset_name, index):
+    import hashlib
+
+    table = np.ascontiguousarray(paper_run(preset_name, index).trace.as_table()[:, :-1])
+    digest = hashlib.sha256(table.tobytes()).hexdigest()
+    assert digest == REFERENCE_SHA256[(preset_name, index)], (preset_name, index, table.shape)
