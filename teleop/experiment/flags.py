@@ -14,8 +14,14 @@ from dataclasses import replace
 from teleop.errors import ConfigError
 from teleop.experiment.scenario import PRESETS, Scenario, preset
 from teleop.link import ConstantDelay, LinkConfig
-from teleop.settings.flags import add_flags, build, to_argv
-from teleop.settings.link import apply_settings, parse_assignments, resolve_trace_file, settings_of
+from teleop.settings.flags import add_flags, build, flag_text, to_argv
+from teleop.settings.link import (
+    apply_settings,
+    parse_assignments,
+    resolve_trace_file,
+    settings_of,
+    wire_settings,
+)
 
 SET_HELP = (
     "{path} impairment as the link's KEY=VALUE settings (`teleop link --help` lists the keys), "
@@ -93,21 +99,9 @@ def _pairs(words: list[str]) -> list[tuple[str, str]]:
 
 def link_set_words(flag: str, config: LinkConfig) -> list[str]:
     """``flag KEY=VALUE`` pairs for every setting of ``config`` that differs from no impairment."""
-    plain = settings_of(LinkConfig())
+    plain = wire_settings(settings_of(LinkConfig()))
     out: list[str] = []
-    for key, value in settings_of(config).items():
+    for key, value in wire_settings(settings_of(config)).items():
         if plain.get(key, object()) != value:
-            out += [flag, f"{key}={_text(value)}"]
+            out += [flag, f"{key}={flag_text(value)}"]
     return out
-
-
-def _text(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, list | tuple):
-        if value and isinstance(value[0], list | tuple):  # steps: t:d,t:d
-            return ",".join(f"{float(t)!r}:{float(d)!r}" for t, d in value)
-        return ",".join(repr(float(v)) for v in value)
-    return str(value)

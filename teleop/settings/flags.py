@@ -118,16 +118,16 @@ def _leaves(cls: type, flagged: bool = True) -> list[_Leaf]:
     return [leaf for leaf in leaves if leaf.name is not None or not flagged]
 
 
-def _text(value: object) -> str:
+def flag_text(value: object) -> str:
     """A value as the flag text that parses back to it."""
     if value is None:
         return "none"
     if isinstance(value, enum.Enum):
-        return _text(value.value)
+        return flag_text(value.value)
     if isinstance(value, float):
         return repr(float(value))  # exact; float() so that numpy scalars print bare
     if isinstance(value, tuple | list):
-        return ",".join(_text(v) for v in value)
+        return ",".join(flag_text(v) for v in value)
     return str(value)
 
 
@@ -171,7 +171,7 @@ def _argument(leaf: _Leaf) -> dict[str, Any]:
     shown = spec.show_default
     if shown is None and leaf.default is not _MISSING:
         switch = name if leaf.default else f"--no-{name[2:]}"
-        shown = switch if leaf.switch else _text(leaf.default) or "empty"
+        shown = switch if leaf.switch else flag_text(leaf.default) or "empty"
     text = spec.help if shown is None else f"{spec.help} (default: {shown})"
     kwargs: dict[str, Any] = {"help": text.replace("%", "%%")}
     if leaf.switch:
@@ -303,5 +303,5 @@ def to_argv(
         if leaf.switch:
             argv.append(leaf.name if new else f"--no-{leaf.name[2:]}")
         else:
-            argv.append(f"{leaf.name}={_text(new)}")
+            argv.append(f"{leaf.name}={flag_text(new)}")
     return argv
