@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     from importlib.metadata import entry_points
 
     from teleop.commands import demo, experiment
+    from teleop.commands import sweep as sweep_command
 
     parser = OneLineParser(
         prog="teleop",
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
             msg = f"subcommand {ep.name!r} ({ep.value}) does not load: {exc}"
             raise SubcommandLoadError(msg) from None
         register(sub)
+    sweep_command.register(sub)
     demo.register(sub)
     return parser
 

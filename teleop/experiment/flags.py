@@ -9,6 +9,7 @@ KEY=VALUE settings of :mod:`teleop.settings.link`, for the command and the state
 from __future__ import annotations
 
 import argparse
+import typing
 from dataclasses import replace
 
 from teleop.errors import ConfigError
@@ -29,9 +30,10 @@ SET_HELP = (
 )
 
 
-def add_scenario_flags(p: argparse.ArgumentParser) -> None:
-    """The preset, the link flags and every flagged field of :class:`Scenario`."""
-    p.add_argument("preset", nargs="?", help=f"one of {', '.join(PRESETS)} (default: custom)")
+def add_scenario_flags(p: argparse.ArgumentParser, positional: bool = True) -> None:
+    """The preset (unless not ``positional``), the link flags, every flagged field of Scenario."""
+    if positional:
+        p.add_argument("preset", nargs="?", help=f"one of {', '.join(PRESETS)} (default: custom)")
     p.add_argument(
         "--delay",
         type=float,
@@ -105,3 +107,32 @@ def link_set_words(flag: str, config: LinkConfig) -> list[str]:
         if plain.get(key, object()) != value:
             out += [flag, f"{key}={flag_text(value)}"]
     return out
+
+
+def scenario_parser() -> argparse.ArgumentParser:
+    """A parser of the scenario flags alone; its errors raise ConfigError instead of exiting."""
+    p = _RaisingParser(prog="scenario", add_help=False)
+    add_scenario_flags(p)
+    return p
+
+
+class _RaisingParser(argparse.ArgumentParser):
+    def error(self, message: str) -> typing.NoReturn:  # type: ignore[override]
+        raise ConfigError("flags", " ".join(self._argv), message)
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def]
+        self._argv = list(args or [])
+        return super().parse_args(args, namespace)
+
+
+def scenario_from_argv(argv: list[str] | tuple[str, ...], name: str = "custom") -> Scenario:
+    """The one scenario that ``argv`` (as :func:`scenario_argv` writes it) describes.
+
+    Raises:
+        ConfigError: a flag does not parse, or the flags describe several scenarios (a preset
+            of several runs).
+    """
+    found = scenarios_from_args(scenario_parser().parse_args(list(argv)))
+    if len(found) != 1:
+        raise ConfigError("preset", " ".join(argv), f"describes {len(found)} runs, not one")
+    return replace(found[0], name=name)

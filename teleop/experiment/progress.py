@@ -27,18 +27,19 @@ class ProgressBar:
         self.enabled = self.stream.isatty() if enabled is None else enabled
         self.label = label
         self.width = width
-        self._last = -1
+        self._last: tuple[int, str] = (-1, "")
 
-    def __call__(self, fraction: float) -> None:
-        """Show ``fraction`` ∈ [0, 1] done; finishes the line at 1."""
+    def __call__(self, fraction: float, note: str = "") -> None:
+        """Show ``fraction`` ∈ [0, 1] done and a note after it; finishes the line at 1."""
         if not self.enabled:
             return
         pct = int(round(100 * min(max(fraction, 0.0), 1.0)))
-        if pct == self._last:
+        if (pct, note) == self._last:
             return
-        self._last = pct
+        self._last = (pct, note)
         filled = self.width * pct // 100
         bar = "#" * filled + "." * (self.width - filled)
         end = "\n" if pct >= 100 else ""
-        self.stream.write(f"\r{self.label} [{bar}] {pct:3d}%{end}")
+        tail = f"  {note}" if note else ""
+        self.stream.write(f"\r{self.label} [{bar}] {pct:3d}%{tail}\033[K{end}")
         self.stream.flush()

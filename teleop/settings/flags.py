@@ -237,6 +237,56 @@ def _apply(cls: type, obj: Any, values: dict[str, object], prefix: str = "") -> 
         raise
 
 
+def field_path(cls: type, key: str) -> str | None:
+    """The flagged field a key names: its path, its unique field name or its flag; else None.
+
+    ``"controller.estimator.gamma"``, ``"gamma"``, ``"--gamma"`` and ``"gamma"`` (the flag
+    without dashes) all name the same field; a field name two fields share names neither.
+    """
+    leaves = _leaves(cls)
+    for leaf in leaves:
+        if key in (leaf.path, leaf.name, str(leaf.name)[2:]):
+            return leaf.path
+    named = [leaf.path for leaf in leaves if leaf.path.rsplit(".", 1)[-1] == key]
+    return named[0] if len(named) == 1 else None
+
+
+def flagged_fields(cls: type) -> dict[str, str]:
+    """Field path → flag name of every flagged field of ``cls``."""
+    return {leaf.path: str(leaf.name) for leaf in _leaves(cls)}
+
+
+def parse_field(cls: type, path: str, text: str) -> object:
+    """A flagged field's value from its flag text, as the flag parses it.
+
+    Raises:
+        ConfigError: naming the flag, if the text does not parse or is not among the choices.
+    """
+    leaf = next(leaf for leaf in _leaves(cls) if leaf.path == path)
+    spec = typing.cast(_Spec, leaf.spec)
+    try:
+        if leaf.switch:
+            if text.lower() not in ("true", "false"):
+                raise ValueError("must be true or false")
+            value: object = text.lower() == "true"
+        else:
+            value = (spec.parse or _parser(leaf.hint, leaf.path))(text)
+    except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
+        raise ConfigError(str(leaf.name), text, str(exc) or "does not parse") from None
+    if spec.choices is not None and value not in spec.choices:
+        raise ConfigError(str(leaf.name), text, f"must be one of {', '.join(spec.choices)}")
+    return value
+
+
+def with_values(cls: type[T], config: T, values: dict[str, object]) -> T:
+    """``config`` with field paths set to values, each changed config validated again.
+
+    Raises:
+        ConfigError: A config rejected a value; ``field`` is the flag of the field it named.
+    """
+    return _apply(cls, config, values)
+
+
 def check_output(path: Path | None, flag: str) -> None:
     """Fail at start, not at exit, when the folder of an output file cannot be made.
 
@@ -263,7 +313,7 @@ def build(cls: type[T], args: argparse.Namespace, base: T | None = None) -> T:
             (unchanged if that field has no flag).
         TypeError: If two fields have the same flag.
     """
-    return _apply(cls, cls() if base is None else base, given(cls, args))
+    return with_values(cls, cls() if base is None else base, given(cls, args))
 
 
 def _same(a: object, b: object) -> bool:
