@@ -7,5 +7,7 @@
 - :mod:`teleop.control.predictor`: p̂(1, t) = Z(t + D̂), eq. (18);
 - :mod:`teleop.control.estimator`: the replay (21)-(22), its sensitivity (26)-(32) and the
   update law (33)-(34);
-- :mod:`teleop.control.controller`: the operator-side controller that ties them together.
+- :mod:`teleop.control.controller`: the operator-side controller that ties them together;
+- :mod:`teleop.control.interface`: what any controller the operator loop runs must provide,
+  and the loader of a user's class (``--controller MODULE:CLASS``).
 """

@@ -11,6 +11,9 @@ Each tick at time t, given the measured X(t):
 
 The class owns the controller's state (the history of sent commands and of measured states,
 and D̂); the math lives in the pure functions it calls. No I/O, no clock: time is an argument.
+
+``--controller`` chooses it (adaptive, fixed, none) or a user's class (``MODULE:CLASS``, see
+:mod:`teleop.control.interface`); :func:`controller_class` is the class a config runs.
 """
 
 from __future__ import annotations
@@ -29,6 +32,14 @@ from teleop.control.estimator import (
 )
 from teleop.control.feedback_linearization import kappa
 from teleop.control.history import HeldInputHistory
+from teleop.control.interface import (
+    BAD_CHOICE,
+    Controller,
+    ControllerSpec,
+    ControlOutput,
+    class_flag,
+    load_controller,
+)
 from teleop.control.predictor import predict
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
@@ -51,6 +62,42 @@ class ControllerMode(enum.StrEnum):
     """No prediction: κ acts on the measured state (the uncompensated baseline)."""
 
 
+#: What ``--controller`` chooses: a built-in mode or a user's class.
+ControllerChoice = ControllerMode | ControllerSpec
+
+
+def parse_controller(text: str) -> ControllerChoice:
+    """``--controller`` text → a built-in mode, or a :class:`ControllerSpec` for anything else.
+
+    Never raises: a spec is checked (imported) when :class:`ControllerConfig` validates it, so
+    that every bad value is one ConfigError naming ``--controller``. The inverse is
+    :func:`teleop.settings.flags.flag_text` (a mode's value, a spec's text).
+    """
+    modes = {m.value: m for m in ControllerMode}
+    return modes[text] if text in modes else ControllerSpec(text)
+
+
+def controller_choice(value: object) -> ControllerChoice:
+    """A mode, a spec or their text as a :data:`ControllerChoice`.
+
+    Raises:
+        ConfigError: anything else, or a spec that does not load (see
+            :func:`teleop.control.interface.load_controller`).
+    """
+    if isinstance(value, ControllerMode):
+        return value
+    if isinstance(value, str):
+        value = parse_controller(value)
+        if isinstance(value, ControllerMode):
+            return value
+    if not isinstance(value, ControllerSpec):
+        raise ConfigError("mode", value, BAD_CHOICE)
+    if value.text in {m.value for m in ControllerMode}:
+        return ControllerMode(value.text)
+    load_controller(value.text)
+    return value
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Parameters of the operator-side controller.
@@ -60,8 +107,10 @@ class ControllerConfig:
         k1: Gain k1 of (92), in [1/s].
         k2: Gain k2 of (92), in [1/s].
         initial_estimate_s: D̂(0), in [s]; must lie in [d_min_s, d_max_s].
-        mode: adaptive (the paper's), fixed (D̂ stays at ``initial_estimate_s``) or none (κ on
-            the measured state: no prediction, no adaptation).
+        mode: adaptive (the paper's), fixed (D̂ stays at ``initial_estimate_s``), none (κ on
+            the measured state: no prediction, no adaptation), or a user's class
+            (:class:`~teleop.control.interface.ControllerSpec`, given as ``MODULE:CLASS``).
+            Text is accepted and parsed; a spec is imported and checked here.
         predictor_max_step_s: Longest RK4 step of the predictor, in [s].
         estimator: Parameters of the delay update law.
     """
@@ -72,10 +121,13 @@ class ControllerConfig:
     initial_estimate_s: float = flag(
         0.0, name="--initial-estimate", help="initial delay estimate D̂0 (also the lead-in) [s]"
     )
-    mode: ControllerMode = flag(
+    mode: ControllerChoice = flag(
         ControllerMode.ADAPTIVE,
         name="--controller",
-        help="adaptive (the paper's), fixed (D̂ stays D̂0) or none (no prediction)",
+        metavar="{adaptive,fixed,none,MODULE:CLASS}",
+        parse=parse_controller,
+        help="adaptive (the paper's), fixed (D̂ stays D̂0), none (no prediction), or your own "
+        "class: MODULE:CLASS, MODULE a dotted module or a .py path (docs/controllers.md)",
     )
     predictor_max_step_s: float = 0.01
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -87,11 +139,7 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be finite and > 0")
-        try:
-            object.__setattr__(self, "mode", ControllerMode(self.mode))
-        except ValueError:
-            modes = ", ".join(m.value for m in ControllerMode)
-            raise ConfigError("mode", self.mode, f"must be one of {modes}") from None
+        object.__setattr__(self, "mode", controller_choice(self.mode))
         est = self.estimator
         if not (est.d_min_s <= self.initial_estimate_s <= est.d_max_s):
             raise ConfigError(
@@ -108,37 +156,49 @@ class ControllerConfig:
         return 1.0 / self.rate_hz
 
     @property
-    def predicts(self) -> bool:
-        """Whether κ acts on a prediction D̂ ahead (adaptive and fixed)."""
-        return self.mode is not ControllerMode.NONE
+    def label(self) -> str:
+        """The controller's name as flags and metrics.json write it: a mode or MODULE:CLASS."""
+        return choice_label(self.mode)
 
     @property
-    def adapts(self) -> bool:
-        """Whether D̂ adapts by (33)."""
-        return self.mode is ControllerMode.ADAPTIVE
+    def predicts(self) -> bool | None:
+        """Whether κ acts on a prediction D̂ ahead; see :func:`choice_predicts`."""
+        return choice_predicts(self.mode)
+
+    @property
+    def adapts(self) -> bool | None:
+        """Whether D̂ adapts by (33); see :func:`choice_adapts`."""
+        return choice_adapts(self.mode)
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One tick's result.
+def choice_label(mode: ControllerChoice) -> str:
+    """A mode's value or a spec's MODULE:CLASS text (the ``--controller`` text)."""
+    return mode.value if isinstance(mode, ControllerMode) else mode.text
 
-    Attributes:
-        tau_cmd: κ's torque before saturation, (7,), in [N·m].
-        tau_sent: The command sent: ``tau_cmd`` clamped to the effort limits, (7,), in [N·m].
-        delay_estimate_s: D̂ used for this tick's prediction, in [s].
-        prediction_error: |X_P(1, t, D̂) − X(t)| of the replay (0 when not adapting).
-        x_pred: The predicted state X(t + D̂), (14,).
-    """
 
-    tau_cmd: np.ndarray
-    tau_sent: np.ndarray
-    delay_estimate_s: float
-    prediction_error: float
-    x_pred: np.ndarray
+def choice_predicts(mode: ControllerChoice) -> bool | None:
+    """Whether the controller predicts: adaptive and fixed do, none does not; a user's class
+    as its ``predicts`` class attribute says (None without one)."""
+    if isinstance(mode, ControllerSpec):
+        return class_flag(mode.load(), "predicts")
+    return mode is not ControllerMode.NONE
+
+
+def choice_adapts(mode: ControllerChoice) -> bool | None:
+    """Whether the controller adapts D̂: adaptive does; a user's class as its ``adapts`` class
+    attribute says (None without one)."""
+    if isinstance(mode, ControllerSpec):
+        return class_flag(mode.load(), "adapts")
+    return mode is ControllerMode.ADAPTIVE
 
 
 class DelayAdaptiveController:
     """The controller of the paper, with the two baselines as configurations.
+
+    With a built-in mode the config says whether it predicts and adapts. A subclass named by
+    ``--controller MODULE:CLASS`` runs as its class attributes ``predicts`` and ``adapts`` say
+    (both True here: the paper's law), so ``class Mine(DelayAdaptiveController)`` that overrides
+    nothing is the adaptive controller, bit for bit.
 
     Args:
         arm: The arm model.
@@ -148,6 +208,11 @@ class DelayAdaptiveController:
             the initial pose, the same signal the plant holds; docs/numerics.md), (7,), [N·m].
     """
 
+    predicts: bool = True
+    """Whether κ acts on the prediction D̂ ahead (set from a built-in mode per instance)."""
+    adapts: bool = True
+    """Whether D̂ adapts by (33) (set from a built-in mode per instance)."""
+
     def __init__(
         self,
         arm: ArmModel,
@@ -155,6 +220,9 @@ class DelayAdaptiveController:
         config: ControllerConfig,
         initial_u: np.ndarray,
     ) -> None:
+        if isinstance(config.mode, ControllerMode):
+            self.predicts = bool(config.predicts)
+            self.adapts = bool(config.adapts)
         self.arm = arm
         self.trajectory = trajectory
         self.config = config
@@ -211,10 +279,10 @@ class DelayAdaptiveController:
             raise ValueError(f"tick time {t_s} does not follow {self._last_t}")
         self._remember_state(t_s, x)
         err = 0.0
-        if cfg.adapts:
+        if self.adapts:
             err = self._adapt(t_s, x)
         self._last_t = t_s
-        horizon = self.delay_estimate_s if cfg.predicts else 0.0
+        horizon = self.delay_estimate_s if self.predicts else 0.0
         x_pred = predict(self.arm, x, t_s, horizon, self.history, cfg.predictor_max_step_s)
         q_r, qd_r, qdd_r = self.trajectory.sample(t_s + horizon)
         tau = kappa(self.arm, x_pred, q_r, qd_r, qdd_r, cfg.k1, cfg.k2)
@@ -236,6 +304,13 @@ class DelayAdaptiveController:
         out = self.compute(t_s, x)
         self.commit(t_s, out.tau_sent)
         return out
+
+
+def controller_class(config: ControllerConfig) -> type[Controller]:
+    """The class ``config`` runs: the paper's for a built-in mode, else the user's class."""
+    if isinstance(config.mode, ControllerSpec):
+        return config.mode.load()
+    return DelayAdaptiveController
 
 
 def gravity_hold(arm: ArmModel, q: np.ndarray) -> np.ndarray:

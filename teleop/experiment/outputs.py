@@ -49,9 +49,12 @@ def write_run(
     return written
 
 
+_MODE_TITLES = {"adaptive": "adaptive", "fixed": "fixed D̂", "none": "no predictor"}
+
+
 def _title(result: RunResult) -> str:
     c = result.scenario.controller
-    mode = {"adaptive": "adaptive", "fixed": "fixed D̂", "none": "no predictor"}[c.mode.value]
+    mode = _MODE_TITLES.get(c.label, c.label)  # a user's class: its MODULE:CLASS
     return (
         f"{result.scenario.name}: D = {result.scenario.nominal_delay_s:g} s, "
         f"D̂0 = {c.initial_estimate_s:g} s, {mode}, {c.rate_hz:g} Hz"

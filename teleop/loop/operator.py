@@ -2,7 +2,9 @@
 
 :class:`OperatorNode` holds the newest valid state it has received (an older or invalid one is
 counted and ignored: the operator never computes from an invalid state nor goes back in time)
-and ticks the :class:`~teleop.control.controller.DelayAdaptiveController` on it:
+and ticks the controller on it (the paper's
+:class:`~teleop.control.controller.DelayAdaptiveController`, or the user's class that
+``--controller MODULE:CLASS`` names: :mod:`teleop.control.interface`):
 
 * lockstep (:meth:`OperatorNode.on_sample`): each StateBatch of tick k brings the states released
   by t_k; once it holds a state the node ticks at t = t_k (the state may be older when the state
@@ -12,8 +14,11 @@ and ticks the :class:`~teleop.control.controller.DelayAdaptiveController` on it:
   first state; the command is committed at its true send time, after the compute time, so the
   held-input history holds true send times.
 
-A tick misses its deadline when its compute time exceeds the command period. A PlantStatus with
-mode STOPPED ends the run. The stopwatch measuring compute time is injected like the clock.
+Each tick's :class:`~teleop.control.interface.ControlOutput` is checked before it is sent (a
+user's class that returns a wrong shape or a non-finite command is a one-line error, not a
+garbled message). A tick misses its deadline when its compute time exceeds the command period.
+A PlantStatus with mode STOPPED ends the run. The stopwatch measuring compute time is injected
+like the clock.
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from teleop.clock import Clock, ClockMode
-from teleop.control.controller import ControllerConfig, DelayAdaptiveController, gravity_hold
+from teleop.control.controller import ControllerConfig, controller_class, gravity_hold
+from teleop.control.interface import Controller, check_output
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.loop.lockstep import serve_lockstep, tick_count
 from teleop.loop.recorder import TraceRecorder
@@ -152,7 +158,7 @@ class OperatorNode:
         self.stopwatch = stopwatch
         self.stats = OperatorStats()
         self.recorder = TraceRecorder()
-        self.controller: DelayAdaptiveController | None = None
+        self.controller: Controller | None = None
         self.state: JointState | None = None
         self.end_reason: str | None = None
         self.duration_s = self._duration_s()
@@ -226,13 +232,13 @@ class OperatorNode:
         assert state is not None
         cfg = self.config.controller
         if self.controller is None:
-            self.controller = DelayAdaptiveController(
-                self.arm, self.trajectory, cfg, gravity_hold(self.arm, state.q)
-            )
+            cls = controller_class(cfg)
+            self.controller = cls(self.arm, self.trajectory, cfg, gravity_hold(self.arm, state.q))
         x = np.concatenate((state.q, state.qd))
         c0 = self.stopwatch()
         out = self.controller.compute(t_s, x)
         cpu = self.stopwatch() - c0
+        check_output(out, cfg.label)
         sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
         wall_s = self.clock.wall_s()
         seq = self._seq
