@@ -92,7 +92,12 @@ def main(args: argparse.Namespace) -> int:
     trace.write_csv(run_dir / "timeseries.csv")
     stopped = str(reports["plant"].get("exit_reason", "")).startswith("diverged")
     metrics = scenario_metrics(
-        trace, s, arm.effort_limit_Nm, float(reports["elapsed_s"]), stopped_early=stopped
+        trace,
+        s,
+        arm.effort_limit_Nm,
+        float(reports["elapsed_s"]),
+        stopped_early=stopped,
+        reports=reports,
     )
     measured = link.get("channels", {}).get("command", {}).get("mean_realized_delay_s")
     metrics.update(

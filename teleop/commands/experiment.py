@@ -52,6 +52,7 @@ def run_command(args: argparse.Namespace) -> int:
             arm.effort_limit_Nm,
             result.wall_time_s,
             stopped_early=result.end_reason != "duration",
+            reports=result.reports,
         )
         if args.out is not None:
             write_run(

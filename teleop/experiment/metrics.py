@@ -12,6 +12,10 @@ Definitions (the README repeats them):
   exceeded its effort limit.
 - ``delay_true_s``: the true delay at the last tick (the trace's ``delay_true_s``, which the
   link reports: command-path d(t) plus the state path's).
+- ``controller``: the ``--controller`` text: ``adaptive``, ``fixed``, ``none`` or the
+  ``MODULE:CLASS`` of a user's class; ``adaptive`` / ``predictor``: whether it adapts D̂ /
+  predicts, for a user's class its ``adapts`` / ``predicts`` class attributes (``null`` if unset).
+- the delay-tracking metrics and the loop's counts of :mod:`teleop.experiment.delay_metrics`.
 - ``diverged``: the plant stopped on a non-finite state, or |q − q_R| exceeded the scenario's
   ``divergence_threshold_rad`` (default 1.0 rad) on some joint at some tick.
 """
@@ -22,7 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from teleop.control.controller import ControllerMode
+from teleop.control.controller import (
+    ControllerChoice,
+    choice_adapts,
+    choice_label,
+    choice_predicts,
+    controller_choice,
+)
+from teleop.experiment.delay_metrics import delay_tracking, loop_counts
 from teleop.experiment.scenario import Scenario
 from teleop.trace import RunTrace
 
@@ -42,7 +53,7 @@ def compute_metrics(
     trace: RunTrace,
     *,
     delay_initial_s: float,
-    mode: ControllerMode,
+    mode: ControllerChoice | str,
     effort_limit_Nm: np.ndarray,
     divergence_threshold_rad: float,
     wall_time_s: float,
@@ -61,18 +72,19 @@ def compute_metrics(
     max_err = float(np.max(err)) if n else float("nan")
     diverged = bool(stopped_early or n < len(t) or not (max_err <= divergence_threshold_rad))
     truth = trace.delay_true_s[:n][np.isfinite(trace.delay_true_s[:n])]
-    mode = ControllerMode(mode)
+    mode = controller_choice(mode)
     return {
         "delay_true_s": float(truth[-1]) if truth.size else None,
         "delay_initial_s": float(delay_initial_s),
-        "controller": mode.value,
-        "adaptive": mode is ControllerMode.ADAPTIVE,
-        "predictor": mode is not ControllerMode.NONE,
+        "controller": choice_label(mode),
+        "adaptive": choice_adapts(mode),
+        "predictor": choice_predicts(mode),
         "delay_final_s": float(trace.delay_estimate_s[n - 1]) if n else None,
         "delay_settle_time_s": settle_time(
             t[:n], trace.delay_estimate_s[:n], trace.delay_true_s[:n]
         ),
         "rms_error_last3s_rad": float(np.sqrt(np.mean(err[last3] ** 2))) if n else None,
+        "rms_error_rad": float(np.sqrt(np.mean(err**2))) if n else None,
         "max_error_rad": max_err,
         "max_abs_torque_nm": [float(v) for v in np.max(np.abs(cmd), axis=0)],
         "saturated_fraction": float(np.mean(sat)) if n else 1.0,
@@ -81,6 +93,9 @@ def compute_metrics(
         "wall_time_s": float(wall_time_s),
         "rate_hz": float(rate_hz),
         "gradient": gradient,
+        **delay_tracking(
+            t[:n], trace.delay_estimate_s[:n], trace.delay_true_s[:n], float(delay_initial_s)
+        ),
     }
 
 
@@ -90,14 +105,18 @@ def scenario_metrics(
     effort_limit_Nm: np.ndarray,
     wall_time_s: float,
     stopped_early: bool = False,
+    reports: dict[str, dict] | None = None,
 ) -> dict[str, Any]:
     """:func:`compute_metrics` with the settings taken from the scenario that produced ``trace``.
 
     Args:
         stopped_early: The plant ended the run before its duration (a non-finite state).
+        reports: The plant's and the link's reports: their counts are added
+            (:func:`teleop.experiment.delay_metrics.loop_counts`).
     """
     c = scenario.controller
-    return compute_metrics(
+    counts = loop_counts(reports) if reports is not None else {}
+    metrics = compute_metrics(
         trace,
         delay_initial_s=c.initial_estimate_s,
         mode=c.mode,
@@ -108,3 +127,4 @@ def scenario_metrics(
         rate_hz=c.rate_hz,
         gradient=c.estimator.gradient,
     )
+    return metrics | counts

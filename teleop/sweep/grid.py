@@ -85,7 +85,12 @@ def parse_values(key: str, value: object) -> list[str]:
     """
     if isinstance(value, list):
         out = [_text(v) for v in value]
-    elif isinstance(value, str) and value.count(":") == 2 and "," not in value:
+    elif (
+        isinstance(value, str)
+        and value.count(":") == 2
+        and "," not in value
+        and _numeric(value.split(":")[0])
+    ):
         out = parse_range(key, value)
     elif isinstance(value, str):
         out = [v.strip() for v in value.split(",")]
@@ -96,6 +101,14 @@ def parse_values(key: str, value: object) -> list[str]:
     if len(set(out)) != len(out):
         raise ConfigError(key, value, "gives a value twice")
     return out
+
+
+def _numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def parse_assignment(word: str, flag: str) -> tuple[str, str]:

@@ -67,6 +67,7 @@ def run_job(job: Job) -> dict[str, Any]:
             arm.effort_limit_Nm,
             result.wall_time_s,
             stopped_early=result.end_reason != "duration",
+            reports=result.reports,
         )
         if job.out_dir is not None:
             from teleop.experiment.outputs import write_run
