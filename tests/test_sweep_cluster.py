@@ -62,11 +62,12 @@ def _rows(path: Path) -> int:
         return 0
 
 
-def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, reference):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, reference, sig):
     out = tmp_path / "s"
     cmd = [sys.executable, "-m", "teleop.cli", "sweep", *GRID, "--out", str(out),
            "--workers", "1", "--batch", "1"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 120
@@ -75,8 +76,10 @@ def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, referenc
             assert time.monotonic() < deadline, "no rows after 120 s"
             time.sleep(0.05)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its cluster's processes
-        proc.wait()
+        os.killpg(proc.pid, sig)  # the sweep and its cluster's processes, as a terminal does
+        _, err = proc.communicate(timeout=60)
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
     done = _rows(out / "results.parquet")
     assert 3 <= done < N_RUNS
     r = sweep(out, "--workers", "1")

@@ -97,7 +97,7 @@ def run_command(args: argparse.Namespace) -> int:
     from teleop.sweep.execute import runner
     from teleop.sweep.grid import Grid, Sweep, load_spec, parse_assignment
     from teleop.sweep.plan import plan
-    from teleop.sweep.session import check_same_sweep, parse_keep, run_sweep, spec_doc
+    from teleop.sweep.session import check_same_sweep, parse_keep, pending, run_sweep, spec_doc
 
     if args.rerun is not None:
         return _rerun(args)
@@ -132,18 +132,34 @@ def run_command(args: argparse.Namespace) -> int:
             bar(done / total, f"{done}/{total} runs  ETA {_duration(eta)}")
 
     check_same_sweep(out, doc)
-    with runner(args.workers, args.scheduler) as where:
-        print(f"{grid.name}: {len(runs)} runs on {where.where} -> {out}/", file=sys.stderr)
-        outcome = run_sweep(
-            runs,
-            doc,
-            out,
-            where,
-            keep=keep,
-            retry_errors=args.retry_errors,
-            batch=args.batch,
-            progress=progress,
+    todo = pending(out, runs, args.retry_errors)
+    # Nothing to run (and nothing to keep): no cluster to start.
+    idle = todo == 0 and keep.rule == "none"
+    try:
+        with runner(0 if idle else args.workers, None if idle else args.scheduler) as where:
+            if todo:
+                print(
+                    f"{grid.name}: {todo} of {len(runs)} runs to do on {where.where} -> {out}/",
+                    file=sys.stderr,
+                )
+            outcome = run_sweep(
+                runs,
+                doc,
+                out,
+                where,
+                keep=keep,
+                retry_errors=args.retry_errors,
+                batch=args.batch,
+                progress=progress,
+            )
+    except KeyboardInterrupt:
+        left = pending(out, runs, args.retry_errors)
+        print(
+            f"\n{grid.name}: interrupted; {len(runs) - left} of {len(runs)} runs are in "
+            f"{out / 'results.parquet'}; the same command runs the other {left}",
+            file=sys.stderr,
         )
+        return 130
     c = outcome.counts
     print(
         f"{grid.name}: {outcome.total} runs: {c['ok']} ok, {c['diverged']} diverged, "

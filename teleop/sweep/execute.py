@@ -14,6 +14,7 @@ import contextlib
 import logging
 import math
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -136,15 +137,20 @@ def runner(workers: int | None, scheduler: str | None) -> Iterator[Runner]:
         with client:
             yield Runner(client)
         return
+    # The worker processes start with SIGINT ignored (inherited): Ctrl-C reaches the whole
+    # process group, and only this process should act on it (save the table, stop the cluster).
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         cluster = LocalCluster(
             n_workers=workers or default_workers(),
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # its HTTP server on a free port (8787 may be taken)
             silence_logs=quiet,
         )
     except Exception as exc:  # noqa: BLE001 (any failure to start is reported in one line)
         raise SweepError(f"the local Dask cluster did not start: {exc}") from None
+    finally:
+        signal.signal(signal.SIGINT, previous)
     with cluster, Client(cluster) as client:
         yield Runner(client)

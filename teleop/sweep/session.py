@@ -161,6 +161,14 @@ def check_same_sweep(out: Path, doc: dict[str, Any]) -> None:
         )
 
 
+def pending(out: Path, runs: list[PlannedRun], retry_errors: bool = False) -> int:
+    """How many of ``runs`` are not (or, with ``retry_errors``, not successfully) in the table."""
+    done = {
+        r["run_id"] for r in read_rows(out / RESULTS) if not (retry_errors and r["status"] == ERROR)
+    }
+    return sum(r.run_id not in done for r in runs)
+
+
 def run_sweep(
     runs: list[PlannedRun],
     doc: dict[str, Any],
