@@ -83,9 +83,10 @@ def test_comparison_figures_write_pngs_of_requested_size(
 ) -> None:
     paths = written[1]
     names = ["compare_joints.png", "compare_torques.png", "compare_errors.png"]
-    assert [p.name for p in paths] == names
-    for p in paths:
+    assert [p.name for p in paths] == [*names, "compare_delay.png"]
+    for p in paths[:3]:
         _assert_png(p, figures.GRID_FIGSIZE_IN)
+    _assert_png(paths[3], figures.DELAY_FIGSIZE_IN)
 
 
 def test_diverged_trace_still_plots(tmp_path: Path) -> None:

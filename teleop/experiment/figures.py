@@ -36,7 +36,7 @@ DPI = 100  # 10 × 8 in → 1000 × 800 px
 _MEASURED = "tab:blue"  # the paper's measured/experimental lines are blue
 _REFERENCE = "tab:red"  # ... and its references red dashed
 # Run colours for comparisons: tab10 without red, which the reference owns.
-_RUN_COLORS = (
+RUN_COLORS = (
     "tab:blue",
     "tab:green",
     "tab:orange",
@@ -145,7 +145,8 @@ def write_comparison_figures(
 
     Returns:
         The paths written: ``compare_joints.png``, ``compare_torques.png``,
-        ``compare_errors.png``.
+        ``compare_errors.png`` (per joint) and ``compare_delay.png`` (each run's D̂, solid,
+        and true delay D, dashed, in the run's colour).
 
     Raises:
         ConfigError: If ``traces`` is empty or ``effort_limit_Nm`` is not 7 finite positive
@@ -156,7 +157,7 @@ def write_comparison_figures(
     limit = _check_limit(effort_limit_Nm)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    colors = [_RUN_COLORS[i % len(_RUN_COLORS)] for i in range(len(traces))]
+    colors = [RUN_COLORS[i % len(RUN_COLORS)] for i in range(len(traces))]
     ref = traces[0][1]
 
     fig, axes = _joint_grid(title, "q [rad]", dpi)
@@ -183,6 +184,18 @@ def write_comparison_figures(
             ax.plot(tr.t_s, _finite(tr.err[:, j]), color=c, lw=_LINE_W, label=label)
         _cap_ylim(ax, -MAX_ERR_RAD, MAX_ERR_RAD)
     paths.append(_save(fig, out_dir / "compare_errors.png", axes))
+
+    fig = _figure(DELAY_FIGSIZE_IN, dpi, title)
+    ax = fig.add_subplot()
+    for (label, tr), c in zip(traces, colors, strict=True):
+        ax.plot(tr.t_s, _finite(tr.delay_estimate_s), color=c, lw=1.5, label=f"{label}: $\\hat D$")
+        ax.plot(tr.t_s, _finite(tr.delay_true_s), color=c, lw=1.0, ls="--", alpha=0.8,
+                label=f"{label}: $D$")  # fmt: skip
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("delay [s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    paths.append(_save(fig, out_dir / "compare_delay.png"))
     return paths
 
 

@@ -12,6 +12,7 @@ See :mod:`teleop.recording.paths` for the entity-path convention.
 * :mod:`~teleop.recording.live`: the timelines and the events logged one at a time.
 * :mod:`~teleop.recording.arrow_log`: ready Arrow arrays for the fast paths.
 * :mod:`~teleop.recording.streams`: opening and closing streams; a run's .rrd.
+* :mod:`~teleop.recording.compare`: several runs in one .rrd, each under ``/runs/<label>``.
 * :mod:`~teleop.recording.readback`: reading a saved .rrd back.
 """
 

@@ -149,7 +149,9 @@ class ArmVisual:
         pin.updateGeometryPlacements(self.model, self.data, self.geometry_model, self.geometry_data)
         return [pin.SE3(m) for m in self.geometry_data.oMg]
 
-    def log_static(self, rec: rr.RecordingStream, q7: np.ndarray | None = None) -> None:
+    def log_static(
+        self, rec: rr.RecordingStream, q7: np.ndarray | None = None, *, prefix: str = ""
+    ) -> None:
         """Log every shape once (static), and the fixed poses of the non-moving geometries.
 
         The moving geometries also get a static pose at ``q7`` so the arm shows before the
@@ -158,19 +160,23 @@ class ArmVisual:
         Args:
             rec: The recording.
             q7: Arm pose for that initial placement, shape (7,), [rad]; zeros if None.
+            prefix: Prepended to every entity path (e.g. ``/runs/<label>``; see
+                :func:`teleop.recording.paths.under`).
         """
         placements = self.placements(np.zeros(7) if q7 is None else q7)
-        rec.log(paths.BAXTER, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log(paths.under(prefix, paths.BAXTER), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for g in self.geometries:
-            rec.log(g.entity, g.shape, static=True)
-            rec.log(g.entity, _transform(placements[g.index]), static=True)
+            entity = paths.under(prefix, g.entity)
+            rec.log(entity, g.shape, static=True)
+            rec.log(entity, _transform(placements[g.index]), static=True)
 
-    def log_pose(self, rec: rr.RecordingStream, q7: np.ndarray) -> None:
+    def log_pose(self, rec: rr.RecordingStream, q7: np.ndarray, *, prefix: str = "") -> None:
         """Log the world pose of each moving geometry at the current time of ``rec``.
 
         Args:
             rec: The recording (its ``sim_time`` set by the caller).
             q7: Right-arm joint positions, shape (7,), in [rad].
+            prefix: Prepended to every entity path.
         """
         placements = self.placements(q7)
         moving = [placements[g.index] for g in self.moving]
@@ -178,20 +184,23 @@ class ArmVisual:
         rotations = arrow_log.mat3x3_array(np.array([m.rotation for m in moving]))
         for i, g in enumerate(self.moving):
             rec.log(
-                g.entity,
+                paths.under(prefix, g.entity),
                 [
                     arrow_log.described(translations.slice(i, 1), arrow_log.TRANSLATION),
                     arrow_log.described(rotations.slice(i, 1), arrow_log.MAT3X3),
                 ],
             )
 
-    def send_poses(self, rec: rr.RecordingStream, t_s: np.ndarray, q: np.ndarray) -> None:
+    def send_poses(
+        self, rec: rr.RecordingStream, t_s: np.ndarray, q: np.ndarray, *, prefix: str = ""
+    ) -> None:
         """Log the moving geometries' poses for a whole trajectory, one ``send_columns`` each.
 
         Args:
             rec: The recording.
             t_s: Simulated time of each frame, shape (N,), in [s].
             q: Arm positions, shape (N, 7), in [rad].
+            prefix: Prepended to every entity path.
 
         Raises:
             ValueError: if the shapes disagree.
@@ -210,4 +219,4 @@ class ArmVisual:
         index = [rr.TimeColumn(paths.SIM_TIME, duration=paths.sim_time_ns(t_s))]
         for i, g in enumerate(self.moving):
             columns = rr.Transform3D.columns(translation=translations[i], mat3x3=rotations[i])
-            rec.send_columns(g.entity, indexes=index, columns=columns)
+            rec.send_columns(paths.under(prefix, g.entity), indexes=index, columns=columns)

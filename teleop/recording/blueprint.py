@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import rerun.blueprint as rrb
 
@@ -70,5 +70,75 @@ def dashboard(
         rrb.Horizontal(*columns, column_shares=shares),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def comparison(
+    labels: Sequence[str],
+    joint_names: Sequence[str],
+    *,
+    with_3d: bool = True,
+    eye: rrb.EyeControls3D | None = None,
+) -> rrb.Blueprint:
+    """The layout of a multi-run recording whose runs sit under ``/runs/<label>``.
+
+    Left, on top: D̂ and the true delay of every run in one view. Below it, in tabs, one view per
+    joint overlaying the runs' tracking errors, commanded torques, and positions (against the
+    first run's reference). Right: every run's arm in one 3D view (placed side by side by the
+    writer, :func:`teleop.recording.compare.log_comparison`).
+
+    Args:
+        labels: Run labels, in order (see :func:`teleop.recording.paths.run_root`).
+        joint_names: Arm joint names, in order.
+        with_3d: Include the 3D view.
+        eye: The 3D view's initial camera (the viewer's default if None).
+
+    Returns:
+        The blueprint, to pass as ``default_blueprint`` to a sink.
+    """
+    roots = [paths.run_root(label) for label in labels]
+    # Bottom right: the emptiest corner of D̂ (rising onto D) and of errors around zero.
+    legend = rrb.PlotLegend(corner=rrb.Corner2D.RightBottom)
+
+    def overlay(name: str, contents: list[str]) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=name, contents=contents, plot_legend=legend)
+
+    def per_joint(name: str, path_of: Callable[[str], str]) -> rrb.Grid:
+        views = [overlay(j, [paths.under(root, path_of(j)) for root in roots]) for j in joint_names]
+        return rrb.Grid(*views, grid_columns=2, name=name)
+
+    def q_and_ref(j: str) -> rrb.TimeSeriesView:
+        contents = [paths.under(root, paths.joint_q(j)) for root in roots]
+        return overlay(j, [*contents, paths.under(roots[0], paths.joint_q_ref(j))])
+
+    tabs = rrb.Tabs(
+        per_joint("Tracking error q - q_R [rad]", paths.error),
+        per_joint("Commanded torque [N·m]", paths.torque_commanded),
+        rrb.Grid(*(q_and_ref(j) for j in joint_names), grid_columns=2, name="Joints q"),
+        name="Per joint",
+    )
+    delay = overlay(
+        "Delay: D̂ vs true D [s]", [paths.under(root, paths.DELAY) + "/**" for root in roots]
+    )
+    columns: list[rrb.Container | rrb.View] = [
+        rrb.Vertical(delay, tabs, row_shares=[1.0, 2.5], name="Runs compared")
+    ]
+    shares = [3.0]
+    if with_3d:
+        columns.append(
+            rrb.Spatial3DView(
+                name="Arms side by side",
+                origin=paths.RUNS,
+                contents=[paths.under(root, paths.WORLD) + "/**" for root in roots],
+                eye_controls=eye,
+            )
+        )
+        shares.append(2.0)
+    return rrb.Blueprint(
+        rrb.Horizontal(*columns, column_shares=shares),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
         collapse_panels=False,
     )

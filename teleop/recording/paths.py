@@ -20,6 +20,10 @@ One scalar entity per signal and joint, so a view can pick any subset (the per-j
     /plant/counters/<name>          any plant counter
     /world/baxter/<geometry>        the Baxter visual geometry (3D)
 
+Several runs in one recording (``teleop review``'s ``compare.rrd``) each keep this layout under
+their own prefix, ``/runs/<label>`` (:func:`run_root`): ``/runs/<label>/errors/<joint>``,
+``/runs/<label>/world/baxter/<geometry>``, and so on.
+
 Timelines: ``sim_time`` (a duration, simulated seconds) on everything temporal, plus ``wall``
 (a timestamp, Unix seconds) when live code has a wall clock to report.
 """
@@ -52,6 +56,27 @@ PLANT_MODE = "/plant/mode"
 PLANT_COUNTERS = "/plant/counters"
 WORLD = "/world"
 BAXTER = "/world/baxter"
+RUNS = "/runs"
+
+
+def under(prefix: str, path: str) -> str:
+    """``path`` moved under ``prefix`` (an entity path like ``/runs/a``, or ``""`` for none)."""
+    return f"{prefix.rstrip('/')}{path}" if prefix else path
+
+
+def run_root(label: str) -> str:
+    """Prefix of one run of a multi-run recording, e.g. ``/runs/paper-under``.
+
+    Args:
+        label: The run's label; only ``[A-Za-z0-9._-]`` (an entity-path part that needs no
+            escaping).
+
+    Raises:
+        ValueError: if ``label`` is empty or holds another character.
+    """
+    if not label or any(not (c.isascii() and (c.isalnum() or c in "._-")) for c in label):
+        raise ValueError(f"run label {label!r} must be non-empty [A-Za-z0-9._-]")
+    return f"{RUNS}/{label}"
 
 
 def joint_root(joint: str) -> str:

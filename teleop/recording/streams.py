@@ -26,6 +26,10 @@ from teleop.robot.arm import ArmModel
 from teleop.trace import RunTrace
 
 DEFAULT_APP_ID = "teleop"
+#: HTTP port of the web viewer a serving stream hosts.
+DEFAULT_WEB_PORT = 9090
+#: Port of the gRPC server a serving stream hosts (and of a spawned native viewer).
+DEFAULT_GRPC_PORT = 9876
 
 
 def grpc_url(port: int, host: str = "127.0.0.1") -> str:
@@ -46,11 +50,11 @@ def open_stream(
     *,
     save_path: str | Path | None = None,
     serve: bool = False,
-    web_port: int = 9090,
-    grpc_port: int = 9876,
+    web_port: int = DEFAULT_WEB_PORT,
+    grpc_port: int = DEFAULT_GRPC_PORT,
     bind_ip: str = "127.0.0.1",
     spawn: bool = False,
-    viewer_port: int = 9876,
+    viewer_port: int = DEFAULT_GRPC_PORT,
     connect_url: str | None = None,
     blueprint: rrb.Blueprint | None = None,
     env: Mapping[str, str] | None = None,
@@ -194,11 +198,39 @@ def write_run_recording(
     try:
         if properties:
             rec.send_property("teleop", rr.AnyValues(**dict(properties)))
-        log_styles(rec, arm.joint_names)
-        send_trace(rec, trace, arm.joint_names)
-        visual.log_static(rec, trace.q[0] if len(trace) else None)
-        if len(frames):
-            visual.send_poses(rec, trace.t_s[frames], trace.q[frames])
+        log_run(rec, trace, arm, visual, frames)
     finally:
         close_stream(rec)
     return path
+
+
+def log_run(
+    rec: rr.RecordingStream,
+    trace: RunTrace,
+    arm: ArmModel,
+    visual: ArmVisual,
+    frames: np.ndarray,
+    *,
+    prefix: str = "",
+    run_label: str | None = None,
+    run_color: tuple[int, int, int] | None = None,
+) -> None:
+    """Log one run's styles, traces and 3D arm to ``rec``, every entity under ``prefix``.
+
+    Args:
+        rec: The recording.
+        trace: The run.
+        arm: The arm model (joint names).
+        visual: The loaded visual geometry.
+        frames: Indices of the trace rows to pose the 3D arm at (see :func:`decimate`).
+        prefix: Entity-path prefix (``""``: the single-run layout; ``/runs/<label>`` in a
+            comparison).
+        run_label: With ``run_color``, the run's name and colour in views that overlay runs
+            (see :func:`teleop.recording.styles.series_styles`).
+        run_color: The run's colour (RGB, 0-255).
+    """
+    log_styles(rec, arm.joint_names, prefix=prefix, run_label=run_label, run_color=run_color)
+    send_trace(rec, trace, arm.joint_names, prefix=prefix)
+    visual.log_static(rec, trace.q[0] if len(trace) else None, prefix=prefix)
+    if len(frames):
+        visual.send_poses(rec, trace.t_s[frames], trace.q[frames], prefix=prefix)

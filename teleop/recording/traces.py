@@ -24,6 +24,8 @@ def tick_series(
     tau_applied: np.ndarray,
     delay_estimate_s: np.ndarray | float,
     delay_true_s: np.ndarray | float,
+    *,
+    prefix: str = "",
 ) -> dict[str, np.ndarray]:
     """Map the per-tick signals to their entities, one value (or column) per entity.
 
@@ -37,6 +39,8 @@ def tick_series(
         tau_applied: Applied torques, shape (..., 7), in [N·m].
         delay_estimate_s: D̂, shape (...), in [s].
         delay_true_s: True delay, shape (...), in [s].
+        prefix: Prepended to every entity path (see :func:`teleop.recording.paths.under`), e.g.
+            ``/runs/<label>`` to hold several runs in one recording.
 
     Returns:
         Entity path -> values of shape (...): q, q_R, error, commanded and applied torque per
@@ -53,18 +57,21 @@ def tick_series(
         (np.asarray(tau_applied, dtype=float), paths.torque_applied),
     ):
         for i, joint in enumerate(joint_names):
-            series[path_of(joint)] = values[..., i]
-    series[paths.DELAY_ESTIMATE] = np.asarray(delay_estimate_s, dtype=float)
-    series[paths.DELAY_TRUE] = np.asarray(delay_true_s, dtype=float)
+            series[paths.under(prefix, path_of(joint))] = values[..., i]
+    series[paths.under(prefix, paths.DELAY_ESTIMATE)] = np.asarray(delay_estimate_s, dtype=float)
+    series[paths.under(prefix, paths.DELAY_TRUE)] = np.asarray(delay_true_s, dtype=float)
     return series
 
 
-def trace_series(trace: RunTrace, joint_names: Sequence[str] = ARM_JOINTS) -> dict[str, np.ndarray]:
+def trace_series(
+    trace: RunTrace, joint_names: Sequence[str] = ARM_JOINTS, *, prefix: str = ""
+) -> dict[str, np.ndarray]:
     """Every scalar column :func:`send_trace` logs, keyed by entity path.
 
     Args:
         trace: The run.
         joint_names: Arm joint names, in the order of the trace's columns.
+        prefix: Prepended to every entity path (``""``: the single-run convention).
 
     Returns:
         Entity path -> values, shape (N,); compute time is converted to [ms].
@@ -77,8 +84,9 @@ def trace_series(trace: RunTrace, joint_names: Sequence[str] = ARM_JOINTS) -> di
         trace.tau_applied,
         trace.delay_estimate_s,
         trace.delay_true_s,
+        prefix=prefix,
     )
-    series[paths.CONTROLLER_COMPUTE_TIME_MS] = trace.compute_time_s * 1e3
+    series[paths.under(prefix, paths.CONTROLLER_COMPUTE_TIME_MS)] = trace.compute_time_s * 1e3
     return series
 
 
@@ -112,7 +120,11 @@ def send_series(
 
 
 def send_trace(
-    rec: rr.RecordingStream, trace: RunTrace, joint_names: Sequence[str] = ARM_JOINTS
+    rec: rr.RecordingStream,
+    trace: RunTrace,
+    joint_names: Sequence[str] = ARM_JOINTS,
+    *,
+    prefix: str = "",
 ) -> None:
     """Log a whole run on the ``sim_time`` timeline with ``send_columns``.
 
@@ -123,5 +135,6 @@ def send_trace(
         rec: The recording to log to.
         trace: The run.
         joint_names: Arm joint names, in the order of the trace's columns.
+        prefix: Prepended to every entity path (``""``: the single-run convention).
     """
-    send_series(rec, trace.t_s, trace_series(trace, joint_names))
+    send_series(rec, trace.t_s, trace_series(trace, joint_names, prefix=prefix))
