@@ -85,6 +85,8 @@ def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, referenc
     r = sweep(out, "--workers", "1")
     assert f"{N_RUNS - done} run now, {done} skipped" in r.stdout
     assert table(out).equals(reference)
+    full = pq.read_table(out / "results.parquet").column_names
+    assert full[-3:] == [*TIMING_COLUMNS, "argv"]  # a resumed table has the columns in order
 
 
 def test_a_sweep_through_a_running_dask_scheduler_gives_the_local_table(tmp_path, reference):

@@ -62,7 +62,7 @@ def build_table(
     metric_names: list[str] = []
     for i in ids:
         for name in by_id[i]:
-            skip = (*_HEAD, *TIMING_COLUMNS, *keys, *metric_names)
+            skip = (*_HEAD, *TIMING_COLUMNS, "argv", *keys, *metric_names)
             if name not in skip:
                 metric_names.append(name)
     columns: dict[str, list[object]] = {name: [by_id[i].get(name) for i in ids] for name in _HEAD}
