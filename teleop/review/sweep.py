@@ -29,7 +29,7 @@ from teleop.review.table import format_value, render
 SPEC_FILE = "sweep.json"
 RUNS_DIR = "runs"
 REPORT_FILE = "report.md"
-FIXED_COLUMNS = ("run_id", "status", "error", "wall_time_s", "host")
+FIXED_COLUMNS = ("run_id", "status", "error", "wall_time_s", "host", "argv")
 REQUIRED_COLUMNS = ("run_id", "status")
 STATUSES = ("ok", "diverged", "error")
 #: The metric the best and worst runs are ranked by (lower is better).
