@@ -393,3 +393,35 @@ def test_sweep_is_reviewed_alone(sweep_dir, run_dirs, capsys):
 def test_unreadable_sweep_table_is_one_line(tmp_path, capsys):
     (tmp_path / "results.parquet").write_text("not parquet")
     assert "results.parquet" in one_error_line(capsys, [str(tmp_path)])
+
+
+@pytest.mark.slow
+def test_review_of_the_paper_runs(paper_run, arm, tmp_path, capsys):
+    """The issue's case: paper-under, paper-over and a fixed-estimate run, from real runs."""
+    from teleop.experiment.metrics import scenario_metrics
+    from teleop.experiment.outputs import write_run
+
+    dirs = []
+    for name, index in (("paper-under", 0), ("paper-over", 0), ("paper-fixed", 1)):
+        result = paper_run(name, index)
+        metrics = scenario_metrics(result.trace, result.scenario, arm.effort_limit_Nm,
+                                   result.wall_time_s, reports=result.reports)  # fmt: skip
+        d = tmp_path / "runs" / result.scenario.name
+        write_run(d, result, metrics, arm, recording=False, figures=False)
+        dirs.append(d)
+    out = tmp_path / "review"
+    assert run_cli([*map(str, dirs), "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    labels = ["paper-under", "paper-over", "paper-fixed-0.85"]
+    header = next(line for line in table.splitlines() if "paper-under" in line)
+    assert all(label in header for label in labels)
+    assert "rms_error_last3s_rad" in table and "delay_settle_time_s" in table
+    for name in ("joints", "torques", "errors", "delay"):
+        assert (out / f"compare_{name}.png").stat().st_size > 10_000
+    rrd = out / "compare.rrd"
+    assert len(RrdReader(str(rrd)).blueprints()) == 1 and has_blueprint(rrd)
+    present = set(entity_paths(rrd))
+    for label in labels:
+        root = paths.run_root(label)
+        for entity in (paths.DELAY_ESTIMATE, paths.DELAY_TRUE, paths.geometry("right_wrist_0")):
+            assert paths.under(root, entity) in present, (label, entity)
