@@ -123,7 +123,7 @@ def test_a_spec_file_gives_the_same_grid_as_the_flags(tmp_path):
     flags = Grid(name="x").overridden(
         {"delay_s": "0.2,0.4", "controller": "adaptive,fixed"}, {"duration_s": "1"}, 2
     )
-    assert load_spec(spec).parts == (flags,)
+    assert load_spec(spec).parts == (replace(flags, part="1"),)
 
 
 @pytest.mark.parametrize(
@@ -146,14 +146,16 @@ def test_cases_set_several_keys_and_parts_concatenate(tmp_path):
         '"state_link.delay_s=0.05 gamma=0.5"]\n'
     )
     runs = plan(Scenario(), load_spec(spec))
-    assert [dict(r.params) for r in runs] == [
-        {"delay_s": "0.2"},
-        {"delay_s": "0.4"},
-        {"pair": "delay_s=0.3 initial_estimate_s=0.25", "delay_s": "0.3",
+    assert [{k: v for k, v in r.params if v is not None} for r in runs] == [
+        {"part": "1", "delay_s": "0.2"},
+        {"part": "1", "delay_s": "0.4"},
+        {"part": "2", "pair": "delay_s=0.3 initial_estimate_s=0.25", "delay_s": "0.3",
          "initial_estimate_s": "0.25"},
-        {"pair": "state_link.delay_s=0.05 gamma=0.5", "state_link.delay_s": "0.05",
+        {"part": "2", "pair": "state_link.delay_s=0.05 gamma=0.5", "state_link.delay_s": "0.05",
          "gamma": "0.5"},
     ]  # fmt: skip
+    columns = ["part", "delay_s", "pair", "initial_estimate_s", "state_link.delay_s", "gamma"]
+    assert all([k for k, _ in r.params] == columns for r in runs)  # one set of columns
     third = scenario_from_argv(runs[2].argv)
     assert third.link.profile == ConstantDelay(0.3)
     assert third.controller.initial_estimate_s == 0.25 and third.duration_s == 1.0
@@ -167,9 +169,22 @@ def test_cases_set_several_keys_and_parts_concatenate(tmp_path):
             load_spec(spec)
 
 
+def test_a_parts_own_fixed_settings_are_columns_the_shared_ones_not():
+    sweep = Sweep("x", (
+        Grid().overridden({"delay_s": "0.2,0.4"}, {"controller": "adaptive", "duration_s": "1"}),
+        Grid().overridden({"delay_s": "0.3"}, {"controller": "fixed", "duration_s": "1"}),
+    ))  # fmt: skip
+    runs = plan(Scenario(), sweep)
+    assert [r.params for r in runs] == [
+        (("part", "1"), ("delay_s", "0.2"), ("controller", "adaptive")),
+        (("part", "1"), ("delay_s", "0.4"), ("controller", "adaptive")),
+        (("part", "2"), ("delay_s", "0.3"), ("controller", "fixed")),
+    ]
+
+
 def test_every_study_spec_loads_and_is_large_enough():
     assert {"stability-map", "tracking", "impairments", "gains"} <= set(STUDIES)
-    assert STUDIES["stability-map"].grid().size >= 200
+    assert STUDIES["stability-map"].sweep().size >= 200
     for study in STUDIES.values():
         assert plan(Scenario(), study.sweep())  # every point is a valid scenario
 

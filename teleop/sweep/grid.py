@@ -129,6 +129,7 @@ class Grid:
 
     Attributes:
         name: The sweep's name (the default output folder's name).
+        part: The part's label in a sweep of several parts (its ``name``, else its number).
         axes: Key → its values (text), in order; the last axis varies fastest. A case axis's
             values are bundles of settings (see :func:`teleop.sweep.keys.parse_case`).
         fixed: Key → value (text) set on every run, before the axes.
@@ -136,6 +137,7 @@ class Grid:
     """
 
     name: str = "sweep"
+    part: str = ""
     axes: tuple[tuple[Key, tuple[str, ...]], ...] = ()
     fixed: tuple[tuple[Key, str], ...] = ()
     replicates: int = field(default=1)
@@ -189,6 +191,7 @@ class Grid:
             new_axes[text] = (case_key(text), tuple(str(v) for v in value))
         return Grid(
             name=self.name,
+            part=self.part,
             axes=tuple(new_axes.values()),
             fixed=tuple(new_fixed.values()),
             replicates=self.replicates if replicates is None else replicates,
@@ -275,7 +278,7 @@ def spec_from_dict(data: Mapping[str, object], default_name: str, source: str) -
             if unknown := sorted(set(part) - {"name", *_TABLES}):
                 raise ConfigError(where, unknown, f"unknown entries; allowed: {list(_TABLES)}")
             mine = _tables(part, where)
-            grid = Grid(name=name).overridden(
+            grid = Grid(name=name, part=str(part.get("name", i + 1))).overridden(
                 {**top["grid"], **mine["grid"]},
                 {**top["set"], **mine["set"]},
                 replicates=data.get("replicates", 1),  # type: ignore[arg-type]

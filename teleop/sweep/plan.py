@@ -21,6 +21,8 @@ from teleop.experiment.scenario import Scenario
 from teleop.sweep import keys
 from teleop.sweep.grid import Grid, Sweep
 
+#: The column of a run's part, in a sweep of several parts.
+PART = "part"
 #: Hex digits of the hash that make a run_id.
 RUN_ID_DIGITS = 16
 
@@ -32,13 +34,14 @@ class PlannedRun:
     Attributes:
         index: Its place in the grid's order.
         run_id: The hash of its configuration (see the module docstring).
-        params: Grid key (as written) → value text, the axes' values of this run.
+        params: Grid key (as written) → value text (None where its part does not set it): the
+            keys the sweep varies (see :func:`plan`).
         argv: The ``teleop experiment`` flags that rebuild its scenario, seed included.
     """
 
     index: int
     run_id: str
-    params: tuple[tuple[str, str], ...]
+    params: tuple[tuple[str, str | None], ...]
     argv: tuple[str, ...]
 
 
@@ -71,24 +74,47 @@ def _file_digest(path: Path | None) -> str | None:
 def plan(base: Scenario, sweep: Sweep) -> list[PlannedRun]:
     """The runs of every part of ``sweep`` on ``base``, in order; identical ones once.
 
+    A run's ``params`` hold every key the sweep varies: with several parts, ``part`` (the part's
+    label) first; the axes of any part (a case's keys included); the fixed settings that not
+    every part shares (``[part.set]``); each run with its own value, or None where its part
+    does not set the key.
+
     Raises:
         ConfigError: a value that the scenario rejects, naming its key and the grid point.
     """
+    resolved = [
+        run
+        for n, grid in enumerate(sweep.parts)
+        for run in _part(base, grid, grid.part or str(n + 1))
+    ]
+    if len(sweep.parts) > 1:
+        resolved = [(i, a, {PART: own[PART], **p}, own) for i, a, p, own in resolved]
+    axes = list(dict.fromkeys(k for _, _, point, _ in resolved for k in point))
+    fixed = dict.fromkeys(k for _, _, _, f in resolved for k in f)
+    shared = {k for k in fixed if len({f.get(k) for _, _, _, f in resolved}) == 1}
+    columns = axes + [k for k in fixed if k not in shared and k not in axes]
     runs: list[PlannedRun] = []
     seen: set[str] = set()
-    for grid in sweep.parts:
-        for run in _part(base, grid):
-            if run.run_id not in seen:
-                seen.add(run.run_id)
-                runs.append(replace(run, index=len(runs)))
+    for run_id, argv, point, own in resolved:
+        if run_id in seen:
+            continue
+        seen.add(run_id)
+        params = tuple((k, point.get(k, own.get(k))) for k in columns)
+        runs.append(PlannedRun(len(runs), run_id, params, argv))
     return runs
 
 
-def _part(base: Scenario, grid: Grid) -> list[PlannedRun]:
+Resolved = tuple[str, tuple[str, ...], dict[str, str], dict[str, str]]
+
+
+def _part(base: Scenario, grid: Grid, label: str) -> list[Resolved]:
+    """Each run's run_id, flags, axis values and fixed values (cases expanded) of one part."""
     try:
         fixed = keys.apply(base, dict(grid.fixed))
     except ConfigError as exc:
         raise ConfigError(f"--set {exc.field}", exc.value, exc.requirement) from None
+    own = {PART: label, **{k.text: v for k, v in dict(grid.fixed).items()}}
+    own.update({k.text: v for k, v in keys.expand(dict(grid.fixed)).items() if k.text not in own})
     runs = []
     for point, replicate in grid.points():
         try:
@@ -108,5 +134,5 @@ def _part(base: Scenario, grid: Grid) -> list[PlannedRun]:
         params.update({k.text: v for k, v in keys.expand(point).items() if k.text not in params})
         if grid.replicates > 1:
             params[keys.REPLICATE] = str(replicate)
-        runs.append(PlannedRun(0, run_id, tuple(params.items()), tuple(scenario_argv(scenario))))
+        runs.append((run_id, tuple(scenario_argv(scenario)), params, own))
     return runs

@@ -129,8 +129,8 @@ def spec_doc(sweep: Sweep, base_argv: list[str], runs: list[PlannedRun]) -> dict
             merged.setdefault(k.text, [])
             merged[k.text] += [v for v in values if v not in merged[k.text]]
     parts = [
-        {"grid": {k.text: list(v) for k, v in g.axes}, "set": {k.text: v for k, v in g.fixed},
-         "replicates": g.replicates}
+        {"name": g.part, "grid": {k.text: list(v) for k, v in g.axes},
+         "set": {k.text: v for k, v in g.fixed}, "replicates": g.replicates}
         for g in sweep.parts
     ]  # fmt: skip
     return {

@@ -1,8 +1,10 @@
 """The results table, ``results.parquet``: one row per run, written atomically, read to resume.
 
 Columns, in order: ``run_id``; ``status`` (ok / diverged / error); ``error`` (the message of an
-error row, else null); one column per grid key, named as written, holding the run's value
-(numbers as float64 or int64, other values as text); every metric of ``metrics.json`` under its
+error row, else null); one column per key the sweep varies (the axes; a case's keys; a part's fixed
+settings that not every part shares), named as written, holding the run's value (true/false as
+bool, numbers as float64 or int64, other values as text; where a run's part does not set the
+key: the metric of that name, else null); every metric of ``metrics.json`` under its
 name (null in error rows; a metric named like a grid key is that key's column); ``wall_time_s``
 and ``host`` (the timing columns); ``argv`` (the flags of ``teleop experiment`` that re-run it).
 Rows are in the grid's order, whatever order the runs finished in.
@@ -29,10 +31,13 @@ _HEAD = ("run_id", "status", "error")
 
 
 def _typed(texts: Sequence[str | None]) -> list[object]:
-    """A grid column's values: ints if all are integers, floats if all are numbers, else text.
+    """A grid column's values: bools if all are true/false, ints if all are integers, floats if
+    all are numbers, else text.
 
     None (a key that another part of the sweep does not set) stays None.
     """
+    if texts and all(t in (None, "true", "false") for t in texts):
+        return [None if t is None else t == "true" for t in texts]
     for kind in (int, float):
         try:
             return [None if t is None else kind(t) for t in texts]
@@ -67,7 +72,7 @@ def build_table(
                 metric_names.append(name)
     columns: dict[str, list[object]] = {name: [by_id[i].get(name) for i in ids] for name in _HEAD}
     for key in keys:
-        columns[key] = _typed([params[i].get(key) for i in ids])
+        columns[key] = _typed([_param(params[i].get(key), by_id[i].get(key)) for i in ids])
     for name in metric_names:
         columns[name] = [by_id[i].get(name) for i in ids]
     for name in TIMING_COLUMNS:
@@ -75,6 +80,15 @@ def build_table(
     columns["argv"] = [list(argv[i]) for i in ids]
     types = {"run_id": pa.string(), "status": pa.string(), "error": pa.string()}
     return pa.table({name: _array(v, types.get(name)) for name, v in columns.items()})
+
+
+def _param(text: str | None, metric: object) -> str | None:
+    """A run's value of a key; where its part does not set the key, the metric of that name."""
+    if text is not None or metric is None or isinstance(metric, list | dict):
+        return text
+    if isinstance(metric, bool):
+        return "true" if metric else "false"
+    return repr(metric) if isinstance(metric, float) else str(metric)
 
 
 def _array(values: list[object], kind: pa.DataType | None = None) -> pa.Array:
