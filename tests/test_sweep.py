@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -329,3 +330,16 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
+
+
+def test_a_users_controller_is_a_grid_value(tmp_path):
+    repo = Path(__file__).resolve().parents[1]
+    example = "docs/examples/compass_search.py:CompassSearch"
+    out = str(tmp_path / "s")
+    r = teleop("sweep", "--grid", f"controller=adaptive,{example}", "--delay", "0.3",
+               "--duration", "1", "--workers", "0", "--out", out, cwd=repo)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = pq.read_table(tmp_path / "s" / "results.parquet").to_pylist()
+    assert [x["controller"] for x in rows] == ["adaptive", example]
+    assert all(x["status"] == "ok" for x in rows)
+    assert rows[0]["delay_final_s"] != rows[1]["delay_final_s"]  # two different laws ran
