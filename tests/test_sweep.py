@@ -322,6 +322,7 @@ def test_keep_and_rerun_write_the_run_folder_with_the_same_metrics(tmp_path):
         (["--rerun", "0123456789abcdef"], "is no run of"),
         (["missing-spec.toml"], "cannot be read"),
         (["paper-fixed"], "4 runs"),
+        (["nonsense"], "is no study"),
         (["--keep-runs", "sometimes"], "--keep-runs"),
     ],
 )

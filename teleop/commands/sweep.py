@@ -92,10 +92,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_command(args: argparse.Namespace) -> int:
     """Plan the sweep, run what is missing, print the summary (and a study's report)."""
     from teleop.errors import ConfigError
+    from teleop.experiment.flags import scenario_argv
     from teleop.experiment.progress import ProgressBar
     from teleop.sweep import studies
     from teleop.sweep.execute import runner
-    from teleop.sweep.grid import Grid, Sweep, load_spec, parse_assignment
+    from teleop.sweep.grid import parse_assignment
     from teleop.sweep.plan import plan
     from teleop.sweep.session import check_same_sweep, parse_keep, pending, run_sweep, spec_doc
 
@@ -104,25 +105,16 @@ def run_command(args: argparse.Namespace) -> int:
     if args.batch is not None and args.batch < 1:
         raise ConfigError("--batch", args.batch, "must be >= 1")
     study = studies.STUDIES.get(args.target or "")
-    args.preset = None
-    if study is not None:
-        grid = study.sweep()
-    elif args.target and (args.target.endswith(".toml") or Path(args.target).is_file()):
-        grid = load_spec(Path(args.target))
-    else:
-        args.preset = args.target
-        grid = Sweep(args.target or "sweep", (Grid(),))
+    sweep = _target(args, study)
     axes = dict(parse_assignment(w, "--grid") for w in args.grid)
     fixed = dict(parse_assignment(w, "--set") for w in args.fixed)
     keep = parse_keep(args.keep_runs)
     base = _base(args)
-    grid = grid.overridden(axes, fixed, args.replicates)
-    runs = plan(base, grid)
-    out = args.out or Path("sweeps") / grid.name
-    from teleop.experiment.flags import scenario_argv
-
-    doc = spec_doc(grid, scenario_argv(base), runs)
-    bar = ProgressBar(f"{grid.name:>14}")
+    sweep = sweep.overridden(axes, fixed, args.replicates)
+    runs = plan(base, sweep)
+    out = args.out or Path("sweeps") / sweep.name
+    doc = spec_doc(sweep, scenario_argv(base), runs)
+    bar = ProgressBar(f"{sweep.name:>14}")
     started = time.monotonic()
 
     def progress(done: int, total: int) -> None:
@@ -139,7 +131,7 @@ def run_command(args: argparse.Namespace) -> int:
         with runner(0 if idle else args.workers, None if idle else args.scheduler) as where:
             if todo:
                 print(
-                    f"{grid.name}: {todo} of {len(runs)} runs to do on {where.where} -> {out}/",
+                    f"{sweep.name}: {todo} of {len(runs)} runs to do on {where.where} -> {out}/",
                     file=sys.stderr,
                 )
             outcome = run_sweep(
@@ -155,14 +147,14 @@ def run_command(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         left = pending(out, runs, args.retry_errors)
         print(
-            f"\n{grid.name}: interrupted; {len(runs) - left} of {len(runs)} runs are in "
+            f"\n{sweep.name}: interrupted; {len(runs) - left} of {len(runs)} runs are in "
             f"{out / 'results.parquet'}; the same command runs the other {left}",
             file=sys.stderr,
         )
         return 130
     c = outcome.counts
     print(
-        f"{grid.name}: {outcome.total} runs: {c['ok']} ok, {c['diverged']} diverged, "
+        f"{sweep.name}: {outcome.total} runs: {c['ok']} ok, {c['diverged']} diverged, "
         f"{c['error']} errors; {outcome.total - outcome.skipped} run now, {outcome.skipped} "
         f"skipped (already in the table); {_duration(outcome.wall_s)}; "
         f"table: {out / 'results.parquet'}"
@@ -175,6 +167,33 @@ def run_command(args: argparse.Namespace) -> int:
         written = study.report(out)
         print(f"  report: {written}")
     return 0
+
+
+def _target(args: argparse.Namespace, study):  # noqa: ANN001, ANN202 (lazily imported types)
+    """The sweep the positional argument names: a study, a spec file or a preset's one run.
+
+    Sets ``args.preset`` for :func:`_base` (None unless the target is a preset).
+    """
+    from teleop.errors import ConfigError
+    from teleop.experiment.scenario import PRESETS
+    from teleop.sweep.grid import Grid, Sweep, load_spec
+    from teleop.sweep.studies import STUDIES
+
+    target, args.preset = args.target, None
+    if study is not None:
+        return study.sweep()
+    if target is None:
+        return Sweep("sweep", (Grid(),))
+    if target.endswith(".toml") or Path(target).is_file():
+        return load_spec(Path(target))
+    if target in PRESETS:
+        args.preset = target
+        return Sweep(target, (Grid(name=target),))
+    raise ConfigError(
+        "target",
+        target,
+        f"is no study ({', '.join(STUDIES)}), spec file or preset ({', '.join(PRESETS)})",
+    )
 
 
 def _base(args: argparse.Namespace):  # noqa: ANN202 (a Scenario; imported lazily)
