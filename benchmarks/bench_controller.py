@@ -11,7 +11,7 @@ import platform
 
 import numpy as np
 
-from teleop.experiment.closed_loop import run
+from teleop.experiment.in_process import run
 from teleop.experiment.reference import reference_for
 from teleop.experiment.scenario import preset, with_estimator
 from teleop.robot import load_arm

@@ -25,9 +25,11 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 
 from teleop.control.history import HeldInputHistory, Segment
-from teleop.control.integrate import integrate_held, rk4_step, substeps
+from teleop.control.integrate import integrate_held, rk4_step, substeps, workspace
+from teleop.control.linalg import solve
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
 from teleop.settings.flags import flag
@@ -93,7 +95,7 @@ class ReplayResult:
 def _jump(arm: ArmModel, q: np.ndarray, du: np.ndarray) -> np.ndarray:
     """−[0; M(q)⁻¹ ΔU]: the jump of ∂X_P/∂D̂ at a shifted command instant, from (29)."""
     out = np.zeros(2 * NQ)
-    out[NQ:] = -np.linalg.solve(arm.mass_matrix(q), du)
+    out[NQ:] = -solve(arm.mass_matrix(q), du)
     return out
 
 
@@ -123,22 +125,47 @@ def replay_identity(
 
     ``start_jump`` is ΔU of a shifted command instant exactly at the window start, if any.
     """
-    x = np.array(x_start, dtype=float)
-    s = np.zeros(2 * NQ) if start_jump is None else _jump(arm, x[:NQ], start_jump)
-    for i, seg in enumerate(segments):
-        if i > 0:
-            s += _jump(arm, x[:NQ], seg.u - segments[i - 1].u)
-        x = integrate_held(arm, x, [seg], max_step_s)
-    return ReplayResult(x, s)
+    ws = workspace(arm)
+    ws.load(x_start)
+    q = ws.x[:NQ]
+    s = np.zeros(2 * NQ) if start_jump is None else _jump(arm, q, start_jump)
+    # A jump is zero in its position half, so only the velocity half of s ever changes.
+    sv = s[NQ:]
+    prev = None
+    for seg in segments:
+        if prev is not None:
+            sv += np.negative(solve(arm.mass_matrix(q), seg.u - prev))
+        prev = seg.u
+        ws.held((seg,), max_step_s)
+    return ReplayResult(ws.x.copy(), s)
+
+
+#: Where the upper triangle of a (7, 7) matrix is (diagonal included).
+_UPPER = np.triu(np.ones((NQ, NQ), dtype=bool))
 
 
 def _augmented(arm: ArmModel):
-    """The replay state and its sensitivity as one ODE: (3) with (27) beside it."""
+    """The replay state and its sensitivity as one ODE: (3) with (27) beside it.
+
+    The same operations as ``arm.acceleration_derivatives`` and ``arm.acceleration`` (so the
+    same bits), fused: τ − d ⊙ q̇ once, M⁻¹ mirrored from its upper triangle in one operation
+    (``triu(M) + triu(M, 1).T`` is that mirror plus 0.0, which only turns −0.0 into +0.0).
+    """
+    model, data, d = arm.model, arm.data, arm.damping_Nms_per_rad
+    tau = np.empty(NQ)
+    mul, sub, add = np.multiply, np.subtract, np.add
 
     def f(xs: np.ndarray, u: np.ndarray) -> np.ndarray:
         q, v, sq, sv = xs[:NQ], xs[NQ : 2 * NQ], xs[2 * NQ : 3 * NQ], xs[3 * NQ :]
-        dq, dv, _ = arm.acceleration_derivatives(q, v, u)
-        a = arm.acceleration(q, v, u)
+        mul(d, v, tau)
+        sub(u, tau, tau)
+        ddq_dq, ddq_dv, minv = pin.computeABADerivatives(model, data, q, v, tau)
+        dq = np.array(ddq_dq)
+        minv = np.where(_UPPER, minv, minv.T)
+        add(minv, 0.0, minv)
+        mul(minv, d, minv)
+        dv = sub(ddq_dv, minv)
+        a = pin.aba(model, data, q, v, tau)
         # (27) between impulses: d/ds ∂X_P/∂D̂ = ∂f0/∂X · ∂X_P/∂D̂, ∂f0/∂X = [[0, I], [∂q̈/∂q, ∂q̈/∂q̇]]
         return np.concatenate((v, a, sv, dq @ sq + dv @ sv))
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleop.control.integrate import rk4_step, workspace
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
 from teleop.settings.flags import flag
@@ -53,11 +54,14 @@ class PlantDynamics:
     def __init__(self, arm: ArmModel, config: PlantConfig) -> None:
         self.arm = arm
         self.config = config
+        self._lim = arm.effort_limit_Nm
+        self._neg_lim = -arm.effort_limit_Nm
+        self._rk4 = workspace(arm)
 
     def saturate(self, tau: np.ndarray) -> np.ndarray:
         """Clamp to the effort limits, (7,), in [N·m]; the caller rejects non-finite torques."""
-        lim = self.arm.effort_limit_Nm
-        return np.clip(tau, -lim, lim)
+        # np.clip(tau, -lim, lim), value for value, without np.clip's Python wrapper.
+        return np.minimum(np.maximum(tau, self._neg_lim), self._lim)
 
     def limit_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Torque of the joint-limit stops at (q, q̇), (7,), in [N·m]; zero inside the limits."""
@@ -74,3 +78,19 @@ class PlantDynamics:
         return np.concatenate(
             (v, self.arm.acceleration(q, v, tau_applied + self.limit_torque(q, v)))
         )
+
+    def step(self, x: np.ndarray, tau_applied: np.ndarray, h: float) -> np.ndarray:
+        """``rk4_step(self, x, tau_applied, h)``, bit for bit, and mostly without the stops.
+
+        Inside the limits (closed) the stops' torque is −0.0 on every joint, and τ + (−0.0) = τ
+        exactly, so while every stage of a step stays inside, the step is the arm's own f0 step,
+        done by the allocation-free workspace. A step with a stage outside (or a NaN) is redone
+        with the stops by the reference :func:`~teleop.control.integrate.rk4_step`.
+        """
+        ws = self._rk4
+        ws.load(x)
+        if ws.inside_limits(stages=False):  # stage 1: x
+            ws.steps(tau_applied, h, 1)
+            if ws.inside_limits(stages=True):  # stages 2-4
+                return ws.x.copy()
+        return rk4_step(self, x, tau_applied, h)

@@ -11,12 +11,12 @@ input history both the plant and the controller assume before t = 0 (docs/numeri
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from teleop.control.history import BREAKPOINT_TOL_S
-from teleop.control.integrate import rk4_step
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
 from teleop.sim.dynamics import PlantConfig, PlantDynamics
@@ -100,10 +100,20 @@ class Plant:
 
     # --- holding ---------------------------------------------------------------------------
 
+    @property
+    def latched_q(self) -> np.ndarray:
+        """The latched pose q_l, (7,), in [rad] (assign a new array to move it)."""
+        return self._latched_q
+
+    @latched_q.setter
+    def latched_q(self, q: np.ndarray) -> None:
+        self._latched_q = q
+        self._latched_g = self.arm.gravity(q)  # G(q_l), constant while q_l is
+
     def hold_torque(self) -> np.ndarray:
         """G(q_l) + K_p (q_l − q) − K_d q̇, clamped, at the current state, (7,), [N·m]."""
         q, v = self.x[:NQ], self.x[NQ:]
-        tau = self.arm.gravity(self.latched_q) + self._kp * (self.latched_q - q) - self._kd * v
+        tau = self._latched_g + self._kp * (self._latched_q - q) - self._kd * v
         return self.dynamics.saturate(tau)
 
     def _torque_now(self) -> np.ndarray:
@@ -147,13 +157,13 @@ class Plant:
             self._offer(queue[qi])
             qi += 1
         while self.t_s < t1_s - BREAKPOINT_TOL_S:
-            k_next = np.floor(self.t_s / dt + 1e-6) + 1
+            k_next = math.floor(self.t_s / dt + 1e-6) + 1
             t_next = min(k_next * dt, t1_s)
             if qi < len(queue) and queue[qi].t_s < t_next - BREAKPOINT_TOL_S:
                 t_next = queue[qi].t_s
             tau = self._torque_now()
             self.tau_applied = tau
-            self.x = rk4_step(self.dynamics, self.x, tau, t_next - self.t_s)
+            self.x = self.dynamics.step(self.x, tau, t_next - self.t_s)
             self.t_s = t_next
             while qi < len(queue) and queue[qi].t_s <= self.t_s + BREAKPOINT_TOL_S:
                 self._offer(queue[qi])
