@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     """
     from importlib.metadata import entry_points
 
-    from teleop.commands import demo, experiment, review
+    from teleop.commands import certs, demo, experiment, review
     from teleop.commands import sweep as sweep_command
 
     parser = OneLineParser(
@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     experiment.register(sub)
     review.register(sub)
+    certs.register(sub)
     for ep in sorted(entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
         try:
             register = ep.load()

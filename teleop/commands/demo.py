@@ -15,6 +15,7 @@ from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``teleop demo``."""
     from teleop.demo.plan import DEFAULT_BASE_PORT
+    from teleop.transport.zenoh_io import add_secure_flag
 
     p = sub.add_parser(
         "demo",
@@ -35,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"first of 4 TCP ports (default {DEFAULT_BASE_PORT})")  # fmt: skip
     p.add_argument("--prefix", default="teleop/baxter", help="key-expression prefix")
     p.add_argument("--serve", action="store_true", help="also serve a web viewer (headless)")
+    add_secure_flag(p)
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--print-compose", action="store_true",
                    help="print docker-compose.yml (the same four processes in containers) "
@@ -76,6 +78,7 @@ def main(args: argparse.Namespace) -> int:
         base_port=args.base_port,
         prefix=args.prefix,
         viewer_args=("--serve",) if args.serve else (),
+        secure=args.secure,
     )
     run_dir = settings.run_dir
     print(f"demo: {clock.value} {settings.name}, {duration:.2f} s of scenario; logs in "

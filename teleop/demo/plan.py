@@ -1,9 +1,12 @@
 """The demo's plan: the exact command lines of the four processes, and docker-compose.yml.
 
 Pure: :func:`plan` turns the demo's settings into command lines (also checked against
-docker-compose.yml by the tests). Every setting reaches a child as a flag generated from its
-config (:func:`teleop.settings.flags.to_argv`, the link's KEY=VALUE settings from
-:func:`teleop.settings.link.settings_of`), so no default is restated here.
+docker-compose.yml by the tests, and its ``--secure`` variant docker-compose.secure.yml).
+Every setting reaches a child as a flag generated from its config
+(:func:`teleop.settings.flags.to_argv`, the link's KEY=VALUE settings from
+:func:`teleop.settings.link.settings_of`), so no default is restated here. With ``secure``
+every child gets ``--secure DIR`` (mutual TLS, its role's certificate, the access-control
+rules) and every endpoint is ``tls/``.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ class DemoSettings:
         host: The loopback address to listen on.
         prefix: The key-expression prefix.
         viewer_args: Extra flags for the viewer (e.g. ``--serve``).
+        secure: The certificate folder of ``--secure`` (``teleop certs init``), or None for
+            plain TCP.
     """
 
     name: str
@@ -50,9 +55,12 @@ class DemoSettings:
     host: str = "127.0.0.1"
     prefix: str = "teleop/baxter"
     viewer_args: tuple[str, ...] = field(default_factory=tuple)
+    secure: Path | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clock", ClockMode(self.clock))
+        if self.secure is not None:
+            object.__setattr__(self, "secure", Path(self.secure).absolute())
         if not (1024 <= self.base_port <= 65535 - len(ROLES)):
             raise ConfigError("--base-port", self.base_port, "must be in 1024..65531")
 
@@ -72,6 +80,7 @@ class ProcessSpec:
         listen: The endpoint it listens on.
         connect: The endpoints it connects to (the processes started before it).
         prefix: The key-expression prefix.
+        secure: The certificate folder it presents its role's certificate from, or None.
     """
 
     role: str
@@ -79,17 +88,25 @@ class ProcessSpec:
     listen: str
     connect: tuple[str, ...] = field(default_factory=tuple)
     prefix: str = "teleop/baxter"
+    secure: Path | None = None
 
     @property
     def args(self) -> tuple[str, ...]:
         """The full ``teleop`` command line, endpoints included."""
         zargs = ("--listen", self.listen, *(x for c in self.connect for x in ("--connect", c)))
-        return (*self.role_args, *zargs, "--prefix", self.prefix)
+        sargs = ("--secure", str(self.secure)) if self.secure is not None else ()
+        return (*self.role_args, *zargs, *sargs, "--prefix", self.prefix)
+
+
+def scheme(secure: bool) -> str:
+    """The link protocol of the demo's endpoints: tls under ``--secure``, else tcp."""
+    return "tls" if secure else "tcp"
 
 
 def endpoints(settings: DemoSettings) -> dict[str, str]:
-    """Role -> the TCP endpoint it listens on."""
-    return {r: f"tcp/{settings.host}:{settings.base_port + i}" for i, r in enumerate(ROLES)}
+    """Role -> the endpoint it listens on (TCP, or TLS under ``secure``)."""
+    proto = scheme(settings.secure is not None)
+    return {r: f"{proto}/{settings.host}:{settings.base_port + i}" for i, r in enumerate(ROLES)}
 
 
 def plan(settings: DemoSettings) -> list[ProcessSpec]:
@@ -123,7 +140,7 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
     }  # fmt: skip
     return [
         ProcessSpec(role, role_args[role], eps[role], tuple(eps[r] for r in ROLES[:i]),
-                    settings.prefix)
+                    settings.prefix, settings.secure)
         for i, role in enumerate(ROLES)
     ]  # fmt: skip
 
@@ -173,3 +190,32 @@ def compose_document(settings: DemoSettings | None = None) -> dict[str, object]:
             "restart": "no",
         }
     return {"name": "teleop", "services": services}
+
+
+#: Where the secure compose variant mounts the host's ``./certs`` (``teleop certs init certs``).
+COMPOSE_CERTS = "/app/certs"
+
+
+def compose_secure_document(settings: DemoSettings | None = None) -> dict[str, object]:
+    """docker-compose.secure.yml as a dict: the ``--secure`` override of docker-compose.yml.
+
+    Used as ``docker compose -f docker-compose.yml -f docker-compose.secure.yml up``: every
+    service gets the host's ``./certs`` read-only at ``/app/certs``, ``TELEOP_ZENOH_SECURE``
+    pointing there (the same as ``--secure /app/certs``: each presents its role's certificate)
+    and ``tls/`` endpoints; the commands are the plain file's.
+    """
+    from teleop.transport.zenoh_io import ENV_CONNECT, ENV_LISTEN, ENV_SECURE
+
+    settings = settings or compose_settings()
+    proto = scheme(True)
+    services: dict[str, object] = {}
+    for i, spec in enumerate(plan(settings)):
+        services[spec.role] = {
+            "environment": {
+                ENV_SECURE: COMPOSE_CERTS,
+                ENV_LISTEN: f"{proto}/0.0.0.0:{COMPOSE_PORT}",
+                ENV_CONNECT: ",".join(f"{proto}/{r}:{COMPOSE_PORT}" for r in ROLES[:i]),
+            },
+            "volumes": [f"./certs:{COMPOSE_CERTS}:ro"],
+        }
+    return {"services": services}

@@ -1,8 +1,9 @@
 """Running the demo's plan: start the four processes, wait for the operator, stop, collect.
 
 The processes run over Zenoh on loopback (peer mode, fixed endpoints, multicast scouting off, a
-full mesh of TCP links made in start order) under one :class:`~teleop.supervisor.Supervisor`;
-on any failure or Ctrl-C every child is stopped (SIGINT, then SIGKILL after a timeout).
+full mesh of TCP links made in start order; mutual-TLS links under ``--secure``) under one
+:class:`~teleop.supervisor.Supervisor`; on any failure or Ctrl-C every child is stopped
+(SIGINT, then SIGKILL after a timeout).
 """
 
 from __future__ import annotations
@@ -30,16 +31,25 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
             report is missing.
     """
     from teleop.messages import Keys
-    from teleop.transport.zenoh_io import ZenohConfig, open_session, wait_for_liveliness
+    from teleop.transport.zenoh_io import (
+        Security,
+        ZenohConfig,
+        open_session,
+        wait_for_liveliness,
+    )
 
     run_dir = settings.run_dir
     specs = plan(settings)
     keys = Keys(settings.prefix)
     alive = {r: getattr(keys, f"{r}_alive") for r in ROLES}
     eps = endpoints(settings)
+    # The demo's own session only watches the children's liveliness tokens; under --secure it
+    # presents the admin certificate (the one that steers the testbed).
+    secure = None if settings.secure is None else Security(settings.secure, "admin", keys.prefix)
     t_start = time.monotonic()
     with Supervisor(run_dir / "logs", new_session=True) as sup:
-        with open_session(ZenohConfig(connect=tuple(eps[r] for r in ROLES[:3]))) as session:
+        watch = ZenohConfig(connect=tuple(eps[r] for r in ROLES[:3]), secure=secure)
+        with open_session(watch) as session:
             for spec in specs[:-1]:
                 nice = VIEWER_NICENESS if spec.role == "viewer" else 0
                 child = sup.start(spec.role, spec.args, niceness=nice)

@@ -3,6 +3,8 @@
 Peer mode, fixed endpoints and multicast scouting off by default (deterministic on loopback);
 ``--config FILE`` loads a full Zenoh JSON5 config instead, and ``--cfg KEY:VALUE`` overrides single
 keys, as the zenoh-python examples do (docs/transport.md has the pitfalls handled here).
+``--secure DIR`` makes every link mutual TLS with the role's certificate from DIR and turns on
+Zenoh's access control (:mod:`teleop.transport.acl`, docs/security.md).
 :class:`ZenohTransport` is the :class:`~teleop.transport.base.Transport` the processes hand their
 loops.
 """
@@ -11,25 +13,83 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import datetime as dt
 import json
 import os
 import queue
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import NamedTuple
 
 import zenoh
 
 from teleop.clock import Clock
 from teleop.errors import ConfigError, TeleopError
-from teleop.messages import ENCODING
+from teleop.messages import ENCODING, Keys
+from teleop.transport.acl import (
+    ROLES,
+    access_control,
+    secure_endpoint,
+    tls_settings,
+)
 from teleop.transport.base import Sample
 
 #: Environment variables a container (docker-compose.yml) uses to pass endpoints.
 ENV_CONNECT = "TELEOP_ZENOH_CONNECT"
 ENV_LISTEN = "TELEOP_ZENOH_LISTEN"
 ENV_CONFIG = "TELEOP_ZENOH_CONFIG"
+#: ... and the certificate folder of ``--secure`` (docker-compose.secure.yml).
+ENV_SECURE = "TELEOP_ZENOH_SECURE"
+#: The processes whose subcommand name is their role (``teleop plant`` presents plant.pem).
+PROCESS_ROLES = ("plant", "link", "operator", "viewer")
+DEFAULT_PREFIX = "teleop/baxter"
+
+
+@dataclass(frozen=True)
+class Security:
+    """``--secure``: mutual TLS on every link, and the access-control rules.
+
+    Attributes:
+        directory: The folder ``teleop certs init`` wrote (ca.pem, <role>.pem, <role>.key).
+        identity: The role whose certificate this session presents (one of ``ROLES``).
+        prefix: The key-expression prefix the rules are written for.
+    """
+
+    directory: Path
+    identity: str
+    prefix: str = DEFAULT_PREFIX
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "directory", Path(self.directory))
+        if self.identity not in ROLES:
+            raise ConfigError("--identity", self.identity, f"must be one of {', '.join(ROLES)}")
+        Keys(self.prefix)  # validates it
+
+    def apply(self, conf: zenoh.Config, now: dt.datetime) -> None:
+        """Put TLS, the TLS-only endpoints and the access control into ``conf``.
+
+        Raises:
+            ConfigError: the folder lacks this identity's files, or they are wrong or expired.
+            TeleopError: an endpoint of ``conf`` is not TCP or TLS.
+        """
+        from teleop.transport.certs import check_identity
+
+        identity = check_identity(self.directory, self.identity, now)
+        for key, value in tls_settings(identity).items():
+            conf.insert_json5(f"transport/link/{key}", json.dumps(value))
+        for which in ("listen", "connect"):
+            eps = json.loads(conf.get_json(f"{which}/endpoints"))
+            try:
+                if isinstance(eps, dict):  # per mode: {"router": [...], "peer": [...]}
+                    eps = {mode: [secure_endpoint(e) for e in v] for mode, v in eps.items()}
+                else:
+                    eps = [secure_endpoint(e) for e in eps]
+            except ValueError as exc:
+                raise TeleopError(f"--secure: {exc}") from None
+            conf.insert_json5(f"{which}/endpoints", json.dumps(eps))
+        conf.insert_json5("access_control", json.dumps(access_control(Keys(self.prefix))))
 
 
 @dataclass(frozen=True)
@@ -41,8 +101,10 @@ class ZenohConfig:
         listen: Endpoints to listen on, e.g. ("tcp/127.0.0.1:7447",).
         connect: Endpoints to connect to.
         config_file: A Zenoh JSON5 configuration file; overrides the defaults above.
-        overrides: (key, JSON5 value) pairs applied last.
+        overrides: (key, JSON5 value) pairs applied after the above.
         multicast_scouting: Whether to scout with UDP multicast.
+        secure: Mutual TLS and access control, applied last (so nothing overrides them); None
+            for plain TCP.
     """
 
     mode: str = "peer"
@@ -51,6 +113,7 @@ class ZenohConfig:
     config_file: str | None = None
     overrides: tuple[tuple[str, str], ...] = field(default_factory=tuple)
     multicast_scouting: bool = False
+    secure: Security | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -58,12 +121,21 @@ class ZenohConfig:
         for ep in (*self.listen, *self.connect):
             if "/" not in ep:
                 raise ConfigError("endpoint", ep, "must look like tcp/127.0.0.1:7447")
+            if self.secure is not None:
+                try:
+                    secure_endpoint(ep)
+                except ValueError as exc:
+                    raise ConfigError("endpoint", ep, str(exc).partition(": ")[2]) from None
 
-    def to_zenoh(self) -> zenoh.Config:
+    def to_zenoh(self, now: dt.datetime | None = None) -> zenoh.Config:
         """The zenoh.Config this describes.
 
+        Args:
+            now: When the certificates must be valid (``secure`` only); default: the wall clock.
+
         Raises:
-            TeleopError: if the file does not load or a key is unknown to Zenoh.
+            TeleopError: if the file does not load or a key is unknown to Zenoh; under
+                ``secure``, if the certificate folder does not serve (ConfigError).
         """
         try:
             conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
@@ -77,18 +149,39 @@ class ZenohConfig:
                 conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
             for key, value in self.overrides:
                 conf.insert_json5(key, value)
+            if self.secure is not None:
+                self.secure.apply(conf, now or dt.datetime.now(dt.UTC))
         except zenoh.ZError as exc:
             raise TeleopError(f"zenoh configuration: {exc}") from None
         return conf
 
 
-def add_zenoh_flags(parser: argparse.ArgumentParser, defaults: bool = True) -> None:
-    """The Zenoh flags every process takes (as in the zenoh-python examples).
+#: What ``--secure`` does, for every command that takes it.
+SECURE_HELP = (
+    "mutual TLS on every link with the certificates in DIR (teleop certs init DIR) and Zenoh "
+    "access control by role (docs/security.md); tcp/ endpoints are read as tls/ (env "
+    f"{ENV_SECURE}). Default: off, plain TCP, where anyone who can reach the ports can command "
+    "the arm"
+)
+
+
+def add_secure_flag(parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+                    default: object = None) -> None:  # fmt: skip
+    """Add ``--secure DIR`` (also for ``teleop demo``, which passes it to its children)."""
+    parser.add_argument("--secure", type=Path, default=default, metavar="DIR", help=SECURE_HELP)
+
+
+def add_zenoh_flags(
+    parser: argparse.ArgumentParser, defaults: bool = True, role: str | None = None
+) -> None:
+    """The Zenoh flags every process takes (as in the zenoh-python examples), and ``--secure``.
 
     Args:
         parser: Where to add them.
         defaults: False for a sub-action's parser (``teleop link set``): its flags then set
             only what is given after the action, so the same flags given before it survive.
+        role: The certificate ``--secure`` presents by default; None: told by the subcommand
+            (:func:`identity_of`).
     """
 
     def default(value: object) -> object:
@@ -105,13 +198,45 @@ def add_zenoh_flags(parser: argparse.ArgumentParser, defaults: bool = True) -> N
                    help=f"zenoh JSON5 config file (env {ENV_CONFIG})")  # fmt: skip
     g.add_argument("--cfg", action="append", default=default([]), metavar="KEY:VALUE",
                    help="override one zenoh config key, JSON5 value (repeatable)")  # fmt: skip
-    g.add_argument("--prefix", default=default("teleop/baxter"),
-                   help="key-expression prefix (default: teleop/baxter)")  # fmt: skip
+    g.add_argument("--prefix", default=default(DEFAULT_PREFIX),
+                   help=f"key-expression prefix (default: {DEFAULT_PREFIX})")  # fmt: skip
+    add_secure_flag(g, default(None))
+    g.add_argument("--identity", choices=ROLES, default=default(role), metavar="ROLE",
+                   help="which certificate of --secure DIR to present: "
+                   f"{', '.join(ROLES)} (default: the process's role; admin for the control "
+                   "actions such as `teleop link set`)")  # fmt: skip
 
 
 def _split_env(name: str) -> tuple[str, ...]:
     value = os.environ.get(name, "")
     return tuple(x.strip() for x in value.split(",") if x.strip())
+
+
+def identity_of(args: argparse.Namespace) -> str | None:
+    """The role a command presents under ``--secure``: ``--identity`` if given; else admin for
+    a control action (``teleop link get|set``: ``args.action``); else the subcommand's name if
+    it is a process (``teleop plant`` -> plant); else None."""
+    if getattr(args, "identity", None):
+        return args.identity
+    if getattr(args, "action", None):
+        return "admin"
+    command = getattr(args, "command", None)
+    return command if command in PROCESS_ROLES else None
+
+
+def security_from_args(args: argparse.Namespace) -> Security | None:
+    """The Security ``--secure`` and ``--identity`` describe, or None without ``--secure``.
+
+    Raises:
+        TeleopError: ``--secure`` without a role to present.
+    """
+    directory = getattr(args, "secure", None) or os.environ.get(ENV_SECURE) or None
+    if directory is None:
+        return None
+    identity = identity_of(args)
+    if identity is None:
+        raise TeleopError(f"--secure needs --identity ROLE, one of {', '.join(ROLES)}")
+    return Security(Path(directory), identity, getattr(args, "prefix", DEFAULT_PREFIX))
 
 
 def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
@@ -128,6 +253,7 @@ def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
         connect=tuple(args.connect) or _split_env(ENV_CONNECT),
         config_file=args.zenoh_config or os.environ.get(ENV_CONFIG) or None,
         overrides=tuple(overrides),
+        secure=security_from_args(args),
     )
 
 
