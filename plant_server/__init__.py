@@ -29,19 +29,28 @@ Modes (the gate's, :mod:`teleop.sim.gate`):
 
 Joint position limits are physical: past a limit the joint meets a stiff damped spring
 (:mod:`teleop.sim.dynamics`); nothing else stops the arm there. Every command's fate is counted:
-``received = applied + stale + out_of_order + invalid + held``.
+``received = applied + stale + out_of_order + invalid + held + future``; the gate's rules
+(``--max-age``, ``--max-future``, ``--max-seq-jump``, float64 stamps, the 256-byte cap) are in
+teleop/messages/SCHEMA.md, "The plant's command gate".
 
 Clocks:
     realtime  plant time follows a wall clock from the start of the loop; commands are aged by
               their ``wall_s`` against ``time.time()`` (``GateConfig(stamp="wall_s")``), the
-              watchdog runs on plant time; a physics step that ends after its wall deadline is
-              counted as an overrun and the loop catches up without sleeping;
+              watchdog runs on plant time; a state or status sent more than 1 ms after it was due
+              (woken late, or busy with commands, physics or queries) is counted as an overrun
+              (``physics_overruns``, ``max_lag_s``) and the loop catches up without sleeping.
+              A ``--physics-rate`` this machine cannot run (one step is timed at start: more
+              than half its time) is refused, as is any rate above 100 kHz;
     lockstep  tick k: publish ``JointState(seq=k, t_s=k/rate_hz)``, wait for ``CommandBatch``
               seq k (others and invalid ones are counted and ignored; none within
               ``lockstep_timeout_s`` is a one-line error, exit 2), integrate to t_{k+1} with each
               command applied at its release time (``GateConfig(stamp="t_s")``).
 
 Exit (end of ``--duration``, SIGINT, SIGTERM): hold, publish the final PlantStatus (mode
-STOPPED), write ``--report`` (JSON: the status fields, plant time ``t_s``, physics overruns,
-exit reason, CPU time), close the session, exit 0.
+STOPPED), write ``--report`` (JSON: the status fields, plant time ``t_s``, ``hold_time_s`` and
+``hold_share`` (HOLD between the first and the last command received), the states published in
+each mode, physics overruns and lag, exit reason, CPU time), close the session, exit 0. On an
+error (a lockstep timeout, missing ``--wait-for`` peers) the same happens, then one line on
+stderr, exit 2; an unexpected exception is reported the same way before it propagates.
+Bad settings (a report folder that cannot be written included) fail at start: one line, exit 2.
 """

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from teleop.errors import ConfigError
-from teleop.loop.plant import PlantLoopConfig
+from teleop.loop.plant import PlantLoopConfig, check_physics_rate
 from teleop.robot.arm import NQ
 from teleop.settings.flags import flag
 from teleop.sim.dynamics import PlantConfig
@@ -51,6 +51,7 @@ class PlantServerConfig:
         q = np.asarray(self.initial_pose_rad, dtype=float)
         if q.shape != (NQ,) or not np.all(np.isfinite(q)):
             raise ConfigError("initial_pose_rad", self.initial_pose_rad, f"must be {NQ} finite")
+        check_physics_rate(self.physics.physics_rate_hz)
         if not self.physics.physics_rate_hz >= self.loop.rate_hz:
             raise ConfigError(
                 "physics_rate_hz",

@@ -24,12 +24,15 @@ from teleop.errors import ConfigError
 from teleop.loop.plant import (
     INBOX_CAPACITY,
     PlantNode,
+    check_physics_rate,
     run_lockstep,
     run_realtime,
+    step_cost_s,
 )
 from teleop.messages import Keys
 from teleop.robot.arm import ArmModel
 from teleop.settings.flags import add_flags, build, check_output
+from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.sim.plant import Plant
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
@@ -49,8 +52,11 @@ DESCRIPTION = (
     "valid command; ACTIVE applies commands (zero-order hold, clamped to the effort limits); HOLD "
     "(no valid command for --max-gap, or a hold request) holds the pose latched at that instant "
     "with tau = G(q_l) + Kp (q_l - q) - Kd qd until a rearm query (-> INIT). Joint position "
-    "limits are stiff damped stops. SIGINT/SIGTERM or the end of --duration: hold, publish a final "
-    "PlantStatus (mode STOPPED), write --report, exit 0."
+    "limits are stiff damped stops. The gate refuses, and counts, commands older than --max-age, "
+    "stamped more than --max-future ahead, with a seq more than --max-seq-jump past the last "
+    "applied, with float32 stamps or longer than 256 bytes (teleop/messages/SCHEMA.md). "
+    "SIGINT/SIGTERM or the end of --duration: hold, publish a final PlantStatus (mode STOPPED), "
+    "write --report, exit 0; the report is written on an error too."
 )
 
 
@@ -150,7 +156,11 @@ def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict
             clock.origin = time.monotonic()  # plant time 0 is now
             run_realtime(node, inbox, queries)
 
-    stopped, error = run_to_stop(loop_to_end)
+    error: BaseException | None
+    try:
+        stopped, error = run_to_stop(loop_to_end)
+    except Exception as exc:  # not ours (a network error, a bug): still hold and report, then fail
+        stopped, error = f"error: {type(exc).__name__}: {zenoh_error_line(str(exc))}", exc
     reason = stopped or node.end_reason or "duration"
     with contextlib.suppress(Exception):  # a closing network must not lose the report
         node.stop(reason)
@@ -177,8 +187,13 @@ def run_command(args: argparse.Namespace) -> int:
     install_termination_handlers()
     arm = load_arm()
     config = config_from_args(args, arm)
+    if config.loop.clock is ClockMode.REALTIME:  # can this machine keep up? ~100 steps, ~3 ms
+        probe = Plant(arm, config.q0, config.physics, config.gate)
+        check_physics_rate(config.physics.physics_rate_hz, step_cost_s(probe, time.perf_counter))
     keys = Keys(args.prefix)
-    with open_session(zenoh_config_from_args(args)) as session:
+    with one_line_errors():
+        session = open_session(zenoh_config_from_args(args))
+    with session:
         report = serve(session, keys, arm, config)
     print(
         f"plant: stopped ({report['exit_reason']}) at t = {report['t_s']:.3f} s; "

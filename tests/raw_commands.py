@@ -17,12 +17,15 @@ def command(
     t_s: float,
     tau: np.ndarray | bytes = TAU_ZERO,
     wall_s: float = 0.0,
+    *,
+    float32: bool = False,
     **override: object,
 ) -> bytes:
     """A torque_command payload (``tau`` as 7 floats, or raw bytes); ``override`` replaces or
-    adds top-level keys."""
+    adds top-level keys; ``float32`` packs every float (``t_s``, ``wall_s``) as msgpack float32,
+    which the schema refuses."""
     body: dict[str, object] = {
-        "v": 1,
+        "v": 2,
         "type": "torque_command",
         "seq": seq,
         "t_s": t_s,
@@ -31,7 +34,7 @@ def command(
         "state_seq": -1,
     }
     body.update(override)
-    return msgpack.packb(body, use_bin_type=True)
+    return msgpack.packb(body, use_bin_type=True, use_single_float=float32)
 
 
 def tau_with(joint: int, value: float) -> np.ndarray:
@@ -47,7 +50,7 @@ def broken(t_s: float, wall_s: float = 0.0) -> dict[str, bytes]:
         "garbage": b"\x00\xffnot msgpack\xc1",
         "empty": b"",
         "not_a_map": msgpack.packb([1, 2, 3]),
-        "wrong_version": command(1000, t_s, wall_s=wall_s, v=2),
+        "wrong_version": command(1000, t_s, wall_s=wall_s, v=1),  # the previous version
         "version_true": command(1001, t_s, wall_s=wall_s, v=True),
         "wrong_type": command(1002, t_s, wall_s=wall_s, type="joint_state"),
         "nan_tau": command(1003, t_s, tau_with(2, float("nan")), wall_s),
@@ -57,4 +60,14 @@ def broken(t_s: float, wall_s: float = 0.0) -> dict[str, bytes]:
         "unknown_key": command(1007, t_s, wall_s=wall_s, extra=1),
         "nan_time": command(1008, float("nan"), wall_s=wall_s),
         "negative_seq": command(-5, t_s, wall_s=wall_s),
+        "float32_stamps": command(1009, t_s, wall_s=wall_s, float32=True),
+        "oversized": command(1010, t_s, wall_s=wall_s, state_seq=-1, pad="x" * 200),
+        "deep_nesting": command(1011, t_s, wall_s=wall_s, state_seq=_nested(100)),
     }
+
+
+def _nested(depth: int) -> object:
+    value: object = []
+    for _ in range(depth - 1):
+        value = [value]
+    return value

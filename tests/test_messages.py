@@ -65,7 +65,7 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
         return PlantControl(**head, op="rearm")
     if cls is PlantStatus:
         counters = dict(
-            received=10, applied=8, stale=1, out_of_order=1, invalid=0, held=0, clamped=3
+            received=11, applied=8, stale=1, out_of_order=1, invalid=0, held=0, future=1, clamped=3
         )
         return PlantStatus(
             **head, mode="HOLD", hold_reason="command gap", **counters, last_applied_seq=9
@@ -122,7 +122,7 @@ def test_payload_layout_is_the_documented_map() -> None:
         body = body_of(sample(cls))
         names = [f.name for f in dataclasses.fields(cls)]
         assert list(body) == ["v", "type", *names]
-        assert body["v"] == tm.SCHEMA_VERSION == 1 and body["type"] == cls.TYPE
+        assert body["v"] == tm.SCHEMA_VERSION == 2 and body["type"] == cls.TYPE
         for name in cls.VECTORS:
             assert isinstance(body[name], bytes) and len(body[name]) == 56
 
@@ -319,7 +319,8 @@ WIRE_CASES = [
     (b"\x82\xa1v\x01\xa1v\x01", "msgpack"),  # duplicate key
     (msgpack.packb([1, "torque_command"]), "payload"),
     (msgpack.packb(b"x" * tm.MAX_PAYLOAD_BYTES), "payload"),  # over the size limit
-    (_with(_TC, v=2), "v="),
+    (_with(_TC, v=1), "v="),  # the previous version
+    (_with(_TC, v=3), "v="),
     (_with(_TC, v=True), "v="),
     (_with(_TC, v=1.0), "v="),
     (_with(_TC, v="1"), "v="),
@@ -363,7 +364,7 @@ def test_expected_type_is_enforced() -> None:
 
 def test_encode_rejects_non_messages() -> None:
     with pytest.raises(TypeError):
-        encode({"v": 1})  # type: ignore[arg-type]
+        encode({"v": 2})  # type: ignore[arg-type]
 
 
 # --- fuzz ------------------------------------------------------------------------------------
@@ -463,7 +464,7 @@ def test_plain_msgpack_joint_state_decodes() -> None:
     payload = msgpack.packb(
         {
             "type": "joint_state",
-            "v": 1,  # order of keys is free
+            "v": 2,  # order of keys is free
             "seq": 5,
             "t_s": 0,  # an int is accepted for a float field
             "wall_s": 1.7e9,

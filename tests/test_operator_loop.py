@@ -55,7 +55,8 @@ class Bench:
     def status(self, mode: str, reason: str = "") -> None:
         status = PlantStatus(seq=0, t_s=self.clock.now_s(), wall_s=0.0, mode=mode,
                              hold_reason=reason, received=0, applied=0, stale=0, out_of_order=0,
-                             invalid=0, held=0, clamped=0, last_applied_seq=-1)  # fmt: skip
+                             invalid=0, held=0, future=0, clamped=0,
+                             last_applied_seq=-1)  # fmt: skip
         self.bus.publish(KEYS.plant_status, encode(status))
         self.deliver()
 

@@ -40,7 +40,8 @@ def offer(core: Plant, *payloads: bytes) -> None:
 
 def assert_accounting(core: Plant) -> None:
     c = core.gate.state.counters
-    assert c["received"] == c["applied"] + c["stale"] + c["out_of_order"] + c["invalid"] + c["held"]
+    fates = ("applied", "stale", "out_of_order", "invalid", "held", "future")
+    assert c["received"] == sum(c[name] for name in fates)
 
 
 # --- fates -------------------------------------------------------------------------------------
@@ -131,6 +132,11 @@ def test_accounting_invariant_over_a_seeded_mix(arm):
             elif r < 0.5:
                 payloads.append(command(seq + 1, max(t - 0.1, 0.0)))  # stale
                 seq += 1
+            elif r < 0.55:
+                payloads.append(command(seq + 1, t + 0.1))  # stamped ahead
+                seq += 1
+            elif r < 0.6:
+                payloads.append(command(seq + 5000, t))  # a seq jump past max_seq_jump
             else:
                 seq += 1
                 payloads.append(command(seq, t, rng.normal(scale=60.0, size=7)))

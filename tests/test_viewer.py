@@ -195,6 +195,7 @@ def publish_run(session: zenoh.Session, keys: Keys, run: dict[str, np.ndarray]) 
                 out_of_order=0,
                 invalid=0,
                 held=0,
+                future=0,
                 clamped=k // 3,
                 last_applied_seq=k - 1,
             )
@@ -655,7 +656,9 @@ def test_sink_counts_messages_it_never_saw_from_seq_gaps():
     rec.memory_recording()
     keys = Keys()
     sink = ViewerSink(rec, keys, TimeMapper("lockstep", 0.0), visual=None, arm_rate_hz=0.0)
-    counters = dict(received=0, applied=0, stale=0, out_of_order=0, invalid=0, held=0, clamped=0)
+    counters = dict(
+        received=0, applied=0, stale=0, out_of_order=0, invalid=0, held=0, future=0, clamped=0
+    )
     for seq in (0, 1, 5, 6, 9, 3):  # 2-4 and 7-8 are gaps; the late 3 opens no new one
         status = PlantStatus(seq=seq, t_s=seq * 0.1, wall_s=1.0, mode="INIT", hold_reason="",
                              last_applied_seq=-1, **counters)  # fmt: skip

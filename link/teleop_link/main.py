@@ -21,6 +21,7 @@ from teleop.loop.link import COMMAND, LinkNode, one_line, run_lockstep, run_real
 from teleop.messages import ENCODING, Keys, LinkControl, decode, encode
 from teleop.settings.flags import add_flags, build, check_output
 from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
+from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
@@ -171,7 +172,12 @@ def serve(session, keys: Keys, config: LinkProcessConfig) -> dict[str, object]:
     )
     # SIGINT/SIGTERM are the normal way to stop a link.
     loop = run_lockstep if lockstep else run_realtime
-    _, error = run_to_stop(lambda: loop(node, inbox, queries))
+    error: BaseException | None
+    try:
+        _, error = run_to_stop(lambda: loop(node, inbox, queries))
+    except Exception as exc:  # not ours (a network error, a bug): still report, then fail
+        print(f"teleop link: {type(exc).__name__}: {zenoh_error_line(str(exc))}", file=sys.stderr)
+        error = exc
     report = node.report()
     cmd = report["channels"][COMMAND]
     print(
@@ -192,7 +198,9 @@ def run_process(args: argparse.Namespace) -> int:
     """Run the link until SIGINT/SIGTERM; 0 on a clean stop."""
     install_termination_handlers()
     config = config_from_args(args)
-    with open_session(zenoh_config_from_args(args)) as session:
+    with one_line_errors():
+        session = open_session(zenoh_config_from_args(args))
+    with session:
         serve(session, Keys(args.prefix), config)
     return 0
 
@@ -223,7 +231,9 @@ def query_link(
     """
     deadline = time.monotonic() + timeout_s
     payload = encode(request)
-    with open_session(zenoh_config) as session:
+    with one_line_errors():
+        session = open_session(zenoh_config)
+    with session:
         while (left := deadline - time.monotonic()) > 0:
             for r in session.get(
                 keys.link_control, payload=payload, encoding=ENCODING, timeout=left

@@ -15,11 +15,12 @@ from dataclasses import fields, replace
 import zenoh
 
 from teleop.clock import ClockMode, WallClock
-from teleop.errors import ConfigError, TeleopError
+from teleop.errors import ConfigError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
 from teleop.messages import Keys
 from teleop.settings.flags import add_flags, build, check_output
+from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
@@ -97,8 +98,10 @@ def run_command(args: argparse.Namespace) -> int:
     )
     clock = WallClock()
     end = "duration"
-    error: TeleopError | None = None
-    with open_session(zenoh_config_from_args(args)) as session:
+    error: BaseException | None = None
+    with one_line_errors():
+        session = open_session(zenoh_config_from_args(args))
+    with session:
         qos = {
             keys.command_raw: Qos(priority=zenoh.Priority.REAL_TIME),
             keys.controller_telemetry: LOSSY,
@@ -108,9 +111,12 @@ def run_command(args: argparse.Namespace) -> int:
         state_key = keys.state_lockstep if lockstep else keys.state
         inbox = transport.subscribe([state_key, keys.plant_status])
         transport.announce(keys.operator_alive)
-        stopped, error = run_to_stop(
-            lambda: (run_lockstep if lockstep else run_realtime)(node, inbox)
-        )
+        try:
+            stopped, error = run_to_stop(
+                lambda: (run_lockstep if lockstep else run_realtime)(node, inbox)
+            )
+        except Exception as exc:  # not ours (a network error, a bug): write what we have, fail
+            stopped, error = f"error: {type(exc).__name__}: {zenoh_error_line(str(exc))}", exc
         end = stopped or node.end_reason or "duration"
     summary = {**node.report(), "end_reason": end}
     if config.trace_path is not None and node.stats.ticks:

@@ -8,8 +8,12 @@ import sys
 from pathlib import Path
 
 from teleop.clock import ClockMode
-from teleop.errors import ConfigError
+from teleop.commands.experiment import HOLD_LIMIT, add_allow_hold
+from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
+
+#: The exit status of a valid demo run that diverged (2 is bad input or an invalid run).
+EXIT_DIVERGED = 3
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "runs the scenario (default: paper-under in realtime), writes the recording, the "
         "time series and metrics.json under --out, and stops every process. Every flag of "
         "`teleop experiment` works here; with --clock lockstep the result is teleop "
-        "experiment's, bit for bit.",
+        "experiment's, bit for bit. Exit status: 0 a valid run that converged; 3 a valid run "
+        f"that diverged; 2 bad input, a process that failed, or a run that was not a valid "
+        f"experiment: the plant held (HOLD) for more than {HOLD_LIMIT:.0%}% of the time commands "
+        "were coming (unless --allow-hold), or applied no command. Every process's report is "
+        "written either way, and metrics.json says why (valid, invalid_reason).",
     )
     add_scenario_flags(p)
     p.add_argument("--clock", choices=[c.value for c in ClockMode], default="realtime",
@@ -41,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--print-compose", action="store_true",
                    help="print docker-compose.yml (the same four processes in containers) "
                    "and exit")  # fmt: skip
+    add_allow_hold(p)
     p.set_defaults(func=main, preset="paper-under")
 
 
@@ -49,11 +58,12 @@ def main(args: argparse.Namespace) -> int:
     if args.print_compose:
         print(compose_text(), end="")
         return 0
-    from teleop.commands.experiment import summary_line
+    from teleop.commands.experiment import invalid_reason, summary_line
     from teleop.demo import plan, run
     from teleop.experiment.metrics import scenario_metrics
     from teleop.experiment.reference import reference_for, run_duration_s
     from teleop.experiment.waypoints import check_feasible
+    from teleop.loop.plant import check_physics_rate
     from teleop.loop.recorder import join_truth, truth_from_report
     from teleop.robot import load_arm
     from teleop.trace import RunTrace
@@ -64,6 +74,7 @@ def main(args: argparse.Namespace) -> int:
     if len(scenarios) != 1:
         raise ConfigError("preset", args.preset, "the demo runs one scenario (not paper-fixed)")
     s = scenarios[0]
+    check_physics_rate(s.plant.physics_rate_hz)
     arm = load_arm()
     traj = reference_for(s)
     check_feasible(arm, traj)
@@ -102,6 +113,8 @@ def main(args: argparse.Namespace) -> int:
         stopped_early=stopped,
         reports=reports,
     )
+    why = invalid_reason(metrics, args.allow_hold)
+    metrics.update(valid=why is None, invalid_reason=why)
     measured = link.get("channels", {}).get("command", {}).get("mean_realized_delay_s")
     metrics.update(
         clock=clock.value,
@@ -122,6 +135,16 @@ def main(args: argparse.Namespace) -> int:
     print(f"operator ticks {op.get('ticks')}, compute p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
           f"deadline misses {op.get('deadline_misses')}")  # fmt: skip
     print(f"recording: {run_dir / 'recording.rrd'}  (open with: rerun {run_dir / 'recording.rrd'})")
+    if why is not None:
+        raise TeleopError(f"{settings.name}: {why}")
+    if metrics["diverged"]:
+        if stopped:
+            reason = str(reports["plant"].get("exit_reason"))
+        else:
+            reason = f"max |q - q_R| {metrics['max_error_rad']:.3f} rad > "
+            reason += f"{s.divergence_threshold_rad:g} rad"
+        print(f"teleop demo: {settings.name} diverged ({reason})", file=sys.stderr)
+        return EXIT_DIVERGED
     return 0
 
 

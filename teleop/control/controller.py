@@ -135,6 +135,9 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ConfigError("rate_hz", self.rate_hz, "must be finite and > 0")
+        max_rate_hz = 1000.0  # 10x the paper's; a run of T s is T * rate ticks (1e7 Hz: forever)
+        if self.rate_hz > max_rate_hz:
+            raise ConfigError("rate_hz", self.rate_hz, f"must be <= {max_rate_hz:g} Hz")
         for name in ("k1", "k2"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):

@@ -122,6 +122,7 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
         "plant": (
             "plant", *clock, *rate, "--physics-rate", repr(s.plant.physics_rate_hz),
             "--max-gap", repr(s.gate.max_gap_s), "--max-age", repr(s.gate.max_age_s),
+            "--max-future", repr(s.gate.max_future_s), "--max-seq-jump", str(s.gate.max_seq_jump),
             "--report", str(run / "plant_report.json"), *waypoints,
             *(("--duration", repr(settings.duration_s), "--wait-for", "operator,link,viewer",
                "--lockstep-timeout", repr(LOCKSTEP_WAIT_S)) if lockstep else ()),

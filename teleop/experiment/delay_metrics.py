@@ -13,7 +13,11 @@ Definitions (the README repeats them), over the ticks before a non-finite state:
 - ``rms_error_rad``: RMS over all joints and ticks of q − q_R.
 - ``commands_applied``, ``commands_held``, ``commands_stale``, ``commands_out_of_order``: the
   plant's counts (held: dropped while in HOLD); ``hold``: the plant ended in HOLD.
-- ``commands_dropped``: commands the link dropped (loss).
+- ``commands_dropped``: commands the link dropped (loss); ``commands_received``,
+  ``commands_invalid``, ``commands_future`` (stamped too far ahead or a seq jump past the cap):
+  the plant's other counts.
+- ``hold_time_s``, ``hold_share``: the plant's time in HOLD between the first and the last
+  command it received, and its share of that window (null before any command).
 """
 
 from __future__ import annotations
@@ -76,5 +80,10 @@ def loop_counts(reports: dict[str, dict]) -> dict[str, Any]:
         "commands_stale": plant.get("stale"),
         "commands_out_of_order": plant.get("out_of_order"),
         "commands_dropped": command.get("dropped"),
+        "commands_received": plant.get("received"),
+        "commands_invalid": plant.get("invalid"),
+        "commands_future": plant.get("future"),
+        "hold_time_s": plant.get("hold_time_s"),
+        "hold_share": plant.get("hold_share"),
         "hold": plant.get("mode") == "HOLD" if "mode" in plant else None,
     }

@@ -11,12 +11,16 @@ its transport and clock are arguments. Two drivers run it:
   this;
 * realtime (:func:`run_realtime`): the loop blocks until a command arrives or a state or status
   is due, then integrates the physics up to the present and delivers the command at that instant
-  (plant time = clock time), so each command acts from when it arrives.
+  (plant time = clock time), so each command acts from when it arrives. Its lag is measured
+  under load too: each time a state or status was due, how long after its due time the loop got
+  it out, after the commands, physics and queries of that pass (``max_lag_s``; passes later
+  than 1 ms are ``physics_overruns``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +30,7 @@ from teleop.control.controller import DEFAULT_RATE_HZ
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.loop.lockstep import LOCKSTEP_TIMEOUT_S, serve_lockstep, tick_count
 from teleop.messages import (
+    MODES,
     CommandBatch,
     JointState,
     Keys,
@@ -49,8 +54,51 @@ INBOX_CAPACITY = 1024
 POLL_S = 0.01
 #: Longest hold_reason a PlantStatus carries (SCHEMA.md).
 MAX_REASON = 256
-#: A realtime wake-up later than this after its due time counts as an overrun, in [s].
+#: Realtime: a due state or status sent later than this after its due time counts as an overrun
+#: (woken late, or busy with commands, physics or queries), in [s].
 OVERRUN_S = 1e-3
+
+
+#: Fastest physics grid a plant runs, in [Hz]: a 10-µs step, 100 times the default's; beyond
+#: it a simulated second costs minutes of integration (a realtime loop falls behind at once).
+MAX_PHYSICS_RATE_HZ = 100_000.0
+#: Realtime: the physics may use at most this share of the loop's time; the rest decodes
+#: commands, answers queries and publishes.
+PHYSICS_SHARE = 0.5
+
+
+def check_physics_rate(physics_rate_hz: float, step_cost_s: float | None = None) -> None:
+    """Refuse a physics rate the plant cannot run.
+
+    Args:
+        physics_rate_hz: The physics rate asked for, in [Hz].
+        step_cost_s: Realtime: the measured wall time of one physics step on this machine
+            (:func:`step_cost_s`), in [s]; None to check the fixed bound only.
+
+    Raises:
+        ConfigError: naming ``--physics-rate``: above MAX_PHYSICS_RATE_HZ, or, in realtime,
+            needing more than PHYSICS_SHARE of the machine's time.
+    """
+    if not physics_rate_hz <= MAX_PHYSICS_RATE_HZ:
+        step_us = 1e6 / MAX_PHYSICS_RATE_HZ
+        msg = f"must be <= {MAX_PHYSICS_RATE_HZ:g} Hz (a {step_us:g}-µs step)"
+        raise ConfigError("--physics-rate", physics_rate_hz, msg)
+    if step_cost_s is not None and physics_rate_hz * step_cost_s > PHYSICS_SHARE:
+        most = PHYSICS_SHARE / step_cost_s
+        raise ConfigError(
+            "--physics-rate",
+            physics_rate_hz,
+            f"this machine takes {step_cost_s * 1e6:.0f} µs per physics step, so realtime runs "
+            f"at most {most:.0f} Hz (half its time)",
+        )
+
+
+def step_cost_s(plant: Plant, stopwatch: Callable[[], float], steps: int = 100) -> float:
+    """The wall time of one physics step of ``plant``, in [s]: ``steps`` steps are integrated,
+    so pass a throwaway plant. ``stopwatch`` is e.g. ``time.perf_counter``."""
+    t0_s, w0 = plant.t_s, stopwatch()
+    plant.run_until(t0_s + steps * plant.dynamics.config.dt_s)
+    return (stopwatch() - w0) / steps
 
 
 class LockstepTimeoutError(TeleopError):
@@ -160,6 +208,9 @@ class PlantNode:
         self.queries = 0
         self.tick = 0
         self.statuses = Schedule(config.status_rate_hz)
+        self.states_by_mode = dict.fromkeys(MODES, 0)  # published states, by their mode
+        self._first_command: tuple[int, int] | None = None  # (HOLD states, states) then
+        self._last_command: tuple[int, int] | None = None
 
     @property
     def mode(self) -> str:
@@ -215,7 +266,33 @@ class PlantNode:
         )
         self.transport.publish(self.keys.state_raw, encode(msg))
         self.state_seq += 1
+        self.states_by_mode[msg.mode] += 1
         return True
+
+    def note_commands(self) -> None:
+        """Commands reached the plant now (whatever their fate): the first and the last such
+        instants bound the window in which HOLD time counts (:meth:`hold_figures`)."""
+        mark = (self.states_by_mode["HOLD"], self.state_seq)
+        if self._first_command is None:
+            self._first_command = mark
+        self._last_command = mark
+
+    def hold_figures(self) -> dict[str, float | None]:
+        """How long the plant held while commands were coming, measured on its states.
+
+        ``hold_time_s``: plant time in HOLD between the first and the last command received
+        (the HOLD that follows the operator's last command, until the plant is stopped, is not
+        counted); ``hold_share``: that time over the whole window (None before any command).
+        Resolution: one state period.
+        """
+        first, last = self._first_command, self._last_command
+        if first is None or last is None:
+            return {"hold_time_s": 0.0, "hold_share": None}
+        held, window = last[0] - first[0], last[1] - first[1]
+        return {
+            "hold_time_s": held / self.config.rate_hz,
+            "hold_share": held / window if window > 0 else 0.0,
+        }
 
     # --- lockstep --------------------------------------------------------------------------
 
@@ -248,6 +325,8 @@ class PlantNode:
             return
         t_next = float(self.tick + 1) / self.config.rate_hz
         arrivals = [Arrival(r, p, r) for r, p in zip(batch.release_s, batch.commands, strict=True)]
+        if arrivals:
+            self.note_commands()
         self.plant.run_until(t_next, arrivals)
         self.publish_status_if_mode_changed()
         self.tick += 1
@@ -285,7 +364,15 @@ class PlantNode:
         out = [] if first is None else [Arrival(t_s, first.payload, self.clock.wall_s())]
         while len(out) < MAX_DRAIN and (s := inbox.get_nowait()) is not None:
             out.append(Arrival(t_s, s.payload, self.clock.wall_s()))
+        if out:
+            self.note_commands()
         return out
+
+    def note_lag(self, lag_s: float) -> None:
+        """Realtime: a due state or status went out ``lag_s`` after its due time, in [s]."""
+        self.max_lag_s = max(self.max_lag_s, lag_s)
+        if lag_s > OVERRUN_S:
+            self.physics_overruns += 1
 
     # --- control ---------------------------------------------------------------------------
 
@@ -330,6 +417,8 @@ class PlantNode:
         out.update(
             last_applied_seq=st.last_applied_seq,
             t_s=float(self.plant.t_s),
+            **self.hold_figures(),
+            states_by_mode=dict(self.states_by_mode),
             physics_overruns=self.physics_overruns,
             max_lag_s=float(self.max_lag_s),
             states_published=self.state_seq,
@@ -363,13 +452,12 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
         plant.run_until(now, node.arrivals(inbox, first, now))
         node.serve(queries)
         node.publish_status_if_mode_changed()
-        if first is None and (lag := now - due) > OVERRUN_S:
-            node.physics_overruns += 1
-            node.max_lag_s = max(node.max_lag_s, lag)
         if states.due(plant.t_s):
             node.publish_state(plant.t_s)
         if node.statuses.due(plant.t_s):
             node.publish_status()
+        if now >= due - TIME_TOL_S:  # something was due: how late, after all this work?
+            node.note_lag(clock.now_s() - due)
     if node.end_reason is None:
         node.end_reason = "duration"
 
@@ -404,10 +492,13 @@ def run_lockstep(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
 
 
 __all__ = [
+    "MAX_PHYSICS_RATE_HZ",
     "LockstepTimeoutError",
     "PlantLoopConfig",
     "PlantNode",
     "Schedule",
+    "check_physics_rate",
     "run_lockstep",
     "run_realtime",
+    "step_cost_s",
 ]

@@ -3,11 +3,14 @@
 Every check takes the field's name and the value and raises :class:`~teleop.errors.DecodeError`
 with the message ``"<field>=<value>: <requirement>"``. ``bool`` is rejected wherever a number is
 expected (it subclasses ``int`` in Python), and every float check tests ``isfinite`` before
-comparing, so a NaN never slips through a range test.
+comparing, so a NaN never slips through a range test. The value in a message is
+:func:`describe`'s: bounded in length and in work whatever the value (a hostile 250-KB list
+costs what its first few items cost), and never recursive.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from collections.abc import Mapping
@@ -40,14 +43,52 @@ MAX_SETTING_LIST_LEN = 8192
 
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _REPR_LEN = 80  # error messages quote at most this much of a (possibly huge, hostile) value
+_ITEMS = 4  # ... and at most this many items of a list or map
+_INT_BITS = 256  # ints wider than this are described by their width (repr is quadratic)
+
+
+def _atom(value: object) -> str | None:
+    """A short text for a scalar (its repr, cut before it is made), or None for a container."""
+    if value is None or isinstance(value, bool | float | np.bool_ | np.floating):
+        return repr(value)
+    if isinstance(value, int | np.integer):
+        bits = int(value).bit_length()
+        return repr(value) if bits <= _INT_BITS else f"<int of {bits} bits>"
+    if isinstance(value, str | bytes | bytearray):
+        text = repr(value[:_REPR_LEN])
+        return text if len(value) <= _REPR_LEN else f"{text}...<{len(value)} long>"
+    if isinstance(value, memoryview):
+        return f"<memoryview of {value.nbytes} bytes>"
+    if isinstance(value, np.ndarray):
+        if value.size <= 2 * NQ and value.dtype.kind in "biufc":
+            return " ".join(repr(value).split())
+        return f"<array of shape {value.shape}, dtype {value.dtype}>"
+    if isinstance(value, list | tuple | Mapping):
+        return None
+    return f"<{type(value).__name__}>"
+
+
+def describe(value: object) -> str:
+    """``value`` for an error message: at most ~80 characters, made without ``repr`` of the
+    whole value and without recursion (items of a nested container are ``[...]``/``{...}``)."""
+    text = _atom(value)
+    if text is None:  # a list, tuple or mapping: its first items, one level deep
+        n = len(value)  # type: ignore[arg-type]
+        if isinstance(value, Mapping):
+            items = [f"{_atom(k) or '...'}: {_atom(v) or '{...}'}" for k, v in
+                     itertools.islice(value.items(), _ITEMS)]  # fmt: skip
+            opening, closing = "{", "}"
+        else:
+            items = [_atom(x) or "[...]" for x in itertools.islice(value, _ITEMS)]  # type: ignore[call-overload]
+            opening, closing = ("[", "]") if isinstance(value, list) else ("(", ")")
+        more = f", ...<{n} items>" if n > _ITEMS else ""
+        text = opening + ", ".join(items) + more + closing
+    return text if len(text) <= _REPR_LEN else text[: _REPR_LEN - 3] + "..."
 
 
 def fail(name: str, value: object, requirement: str) -> DecodeError:
     """Build the error for field ``name`` holding ``value``; the caller raises it."""
-    text = repr(value)
-    if len(text) > _REPR_LEN:
-        text = text[: _REPR_LEN - 3] + "..."
-    return DecodeError(f"{name}={text}: {requirement}")
+    return DecodeError(f"{name}={describe(value)}: {requirement}")
 
 
 _INTEGERS = (int, np.integer)

@@ -57,6 +57,9 @@ class Message:
     """The wire type tag."""
     VECTORS: ClassVar[tuple[str, ...]] = ()
     """Fields that are float64 vectors of shape (7,), raw bytes on the wire."""
+    MAX_BYTES: ClassVar[int] = 262144
+    """Longest payload of this type; :func:`~teleop.messages.decode` refuses a longer one
+    before unpacking it (when it expects this type) or right after reading its type tag."""
 
     seq: int
     t_s: float
@@ -98,6 +101,7 @@ class JointState(Message):
 
     TYPE: ClassVar[str] = "joint_state"
     VECTORS: ClassVar[tuple[str, ...]] = ("q", "qd", "tau_applied")
+    MAX_BYTES: ClassVar[int] = 512  # the largest valid one is ~290 bytes
 
     q: np.ndarray
     qd: np.ndarray
@@ -124,6 +128,7 @@ class TorqueCommand(Message):
 
     TYPE: ClassVar[str] = "torque_command"
     VECTORS: ClassVar[tuple[str, ...]] = ("tau",)
+    MAX_BYTES: ClassVar[int] = 256  # the largest valid one is ~150 bytes
 
     tau: np.ndarray
     state_seq: int
@@ -150,6 +155,7 @@ class ControllerTelemetry(Message):
 
     TYPE: ClassVar[str] = "controller_telemetry"
     VECTORS: ClassVar[tuple[str, ...]] = ("q_ref", "tau_cmd")
+    MAX_BYTES: ClassVar[int] = 512
 
     delay_estimate_s: float
     prediction_error: float
@@ -184,6 +190,7 @@ class LinkTelemetry(Message):
     """
 
     TYPE: ClassVar[str] = "link_telemetry"
+    MAX_BYTES: ClassVar[int] = 256
 
     channel: Literal["command", "state"]
     msg_seq: int
@@ -238,6 +245,7 @@ class PlantControl(Message):
     """
 
     TYPE: ClassVar[str] = "plant_control"
+    MAX_BYTES: ClassVar[int] = 256
 
     op: Literal["rearm", "hold", "status"]
 
@@ -259,14 +267,18 @@ class PlantStatus(Message):
         out_of_order: Commands discarded because a newer ``seq`` was already applied.
         invalid: Payloads that failed to decode.
         held: Valid commands discarded because the plant was in HOLD (awaiting re-arm).
+        future: Commands refused as ahead of the plant: stamped more than ``max_future_s``
+            ahead of its clock, or with a ``seq`` more than ``max_seq_jump`` past the last
+            applied one (:mod:`teleop.sim.gate`).
         clamped: Applied commands clamped to the effort limits (also counted in ``applied``).
+        last_applied_seq: ``seq`` of the last applied command, or -1.
 
     Every received command has exactly one fate:
-    received == applied + stale + out_of_order + invalid + held.
-        last_applied_seq: ``seq`` of the last applied command, or -1.
+    received == applied + stale + out_of_order + invalid + held + future.
     """
 
     TYPE: ClassVar[str] = "plant_status"
+    MAX_BYTES: ClassVar[int] = 2048  # hold_reason: 256 characters of up to 4 UTF-8 bytes
     COUNTERS: ClassVar[tuple[str, ...]] = (
         "received",
         "applied",
@@ -274,6 +286,7 @@ class PlantStatus(Message):
         "out_of_order",
         "invalid",
         "held",
+        "future",
         "clamped",
     )
 
@@ -285,6 +298,7 @@ class PlantStatus(Message):
     out_of_order: int
     invalid: int
     held: int
+    future: int
     clamped: int
     last_applied_seq: int
 
@@ -384,4 +398,4 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     CommandBatch,
     StateBatch,
 )
-"""Every message type of schema version 1."""
+"""Every message type of the schema (version :data:`~teleop.messages.SCHEMA_VERSION`)."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import tempfile
 import types
 import typing
 from collections.abc import Callable, Collection, Sequence
@@ -288,7 +289,8 @@ def with_values(cls: type[T], config: T, values: dict[str, object]) -> T:
 
 
 def check_output(path: Path | None, flag: str) -> None:
-    """Fail at start, not at exit, when the folder of an output file cannot be made.
+    """Fail at start, not at exit, when an output file could not be written: its folder cannot
+    be made or written to (a probe file is created in it and removed), or it is a folder.
 
     Raises:
         ConfigError: naming ``flag``.
@@ -300,6 +302,13 @@ def check_output(path: Path | None, flag: str) -> None:
     except OSError as exc:
         msg = f"cannot create its folder: {exc.strerror}"
         raise ConfigError(flag, str(path), msg) from None
+    if path.is_dir():
+        raise ConfigError(flag, str(path), "is a folder, not a file")
+    try:
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".probe-"):
+            pass
+    except OSError as exc:
+        raise ConfigError(flag, str(path), f"cannot write in its folder: {exc.strerror}") from None
 
 
 def build(cls: type[T], args: argparse.Namespace, base: T | None = None) -> T:

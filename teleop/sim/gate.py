@@ -1,11 +1,16 @@
 """The plant's command gate and mode machine: what happens to every command that reaches it.
 
-For every payload, in this order: decode and validate → drop if stale (older than
-``max_age_s``) → drop if out of order or duplicate (``seq`` ≤ the last applied) → drop if the
-plant is in HOLD → clamp to the effort limits → apply (zero-order hold until the next one).
-Every payload gets exactly one fate and a counter:
-``received = applied + stale + out_of_order + invalid + held``; ``clamped`` counts the applied
-ones that needed clamping.
+For every payload, in this order: refuse it unread if longer than a TorqueCommand can be
+(:attr:`TorqueCommand.MAX_BYTES`, 256 bytes), decode and validate (float64 stamps only) →
+drop if stale (older than ``max_age_s``) → refuse if stamped more than ``max_future_s`` ahead
+(``future``) → drop if out of order or duplicate (``seq`` ≤ the last applied) → refuse if
+``seq`` jumps more than ``max_seq_jump`` past the last applied (``future``) → drop if the plant
+is in HOLD → clamp to the effort limits → apply (zero-order hold until the next one). Every
+payload gets exactly one fate and a counter:
+``received = applied + stale + out_of_order + invalid + held + future``; ``clamped`` counts
+the applied ones that needed clamping. ``teleop/messages/SCHEMA.md`` states these rules for
+clients ("The plant's command gate"), the ``seq`` rule among them: the jump cap bounds what one
+forged packet does; only authentication (``--secure``) keeps other peers off ``cmd``.
 
 Modes:
     INIT    holding the arm (see :mod:`teleop.sim.plant`) until the first valid command;
@@ -29,9 +34,14 @@ from teleop.errors import ConfigError, DecodeError
 from teleop.messages import TorqueCommand, decode
 from teleop.settings.flags import flag
 
-Fate = Literal["applied", "clamped", "stale", "out_of_order", "invalid", "held"]
+Fate = Literal["applied", "clamped", "stale", "out_of_order", "invalid", "held", "future"]
 COUNTERS: tuple[str, ...] = ("received", "applied", "stale", "out_of_order", "invalid", "held",
-                             "clamped")  # fmt: skip
+                             "future", "clamped")  # fmt: skip
+
+SAFETY_LIMIT_S = 60.0
+"""Largest ``max_age_s``, ``max_gap_s`` and ``max_future_s``, in [s]: beyond it the check they
+set is as good as off (a watchdog that waits a minute, a stale check that takes minute-old
+commands), so such values are refused rather than silently disabling the safety function."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +54,13 @@ class GateConfig:
         max_gap_s: The watchdog latches HOLD after this long without a valid command, once
             commands have started, in [s] (default: 20 periods at 100 Hz, as the Baxter SDK's
             and ros2_control's timeouts).
+        max_future_s: Commands stamped more than this ahead of the plant's clock are refused
+            (``future``), in [s]: room for clock skew between hosts, not more; without it a
+            command stamped far ahead would pass the staleness check forever.
+        max_seq_jump: Largest accepted step from the last applied ``seq``; a larger one is
+            refused (``future``). An operator at rate r steps by about ``max_gap_s * r``
+            at most while the plant is ACTIVE (a longer silence latches HOLD, whose re-arm
+            resets the tracking), 21 at the defaults.
         stamp: Which command stamp ages are measured from: ``"t_s"`` (simulated time: in-process
             and lockstep) or ``"wall_s"`` (realtime; processes on hosts with synchronized
             clocks).
@@ -55,13 +72,30 @@ class GateConfig:
     max_gap_s: float = flag(
         0.2, name="--max-gap", help="watchdog: HOLD after this long without a valid command [s]"
     )
+    max_future_s: float = flag(
+        0.05,
+        name="--max-future",
+        help="refuse commands stamped more than this ahead of the plant's clock (clock skew) [s]",
+    )
+    max_seq_jump: int = flag(
+        1000,
+        name="--max-seq-jump",
+        help="refuse a command whose seq is more than this past the last applied one",
+    )
     stamp: str = "t_s"
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.max_age_s) and self.max_age_s > 0):
-            raise ConfigError("max_age_s", self.max_age_s, "must be finite and > 0")
-        if not (np.isfinite(self.max_gap_s) and self.max_gap_s > 0):
-            raise ConfigError("max_gap_s", self.max_gap_s, "must be finite and > 0")
+        for name in ("max_age_s", "max_gap_s", "max_future_s"):
+            v = getattr(self, name)
+            zero_ok = name == "max_future_s"
+            if not (np.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+                raise ConfigError(name, v, f"must be finite and {'>=' if zero_ok else '>'} 0")
+            if v > SAFETY_LIMIT_S:
+                msg = f"must be <= {SAFETY_LIMIT_S:g} s: a longer one disables the check"
+                raise ConfigError(name, v, msg)
+        j = self.max_seq_jump
+        if not (isinstance(j, int | np.integer) and not isinstance(j, bool) and j >= 1):
+            raise ConfigError("max_seq_jump", j, "must be an integer >= 1")
         if self.stamp not in ("t_s", "wall_s"):
             raise ConfigError("stamp", self.stamp, "must be t_s or wall_s")
 
@@ -117,13 +151,20 @@ class CommandGate:
         except DecodeError:
             c["invalid"] += 1
             return "invalid", None, None
-        age = now_s - getattr(cmd, self.config.stamp)
-        if not (age <= self.config.max_age_s):
+        cfg, last = self.config, self.state.last_applied_seq
+        age = now_s - getattr(cmd, cfg.stamp)
+        if not (age <= cfg.max_age_s):
             c["stale"] += 1
             return "stale", cmd, None
-        if cmd.seq <= self.state.last_applied_seq:
+        if age < -cfg.max_future_s:
+            c["future"] += 1
+            return "future", cmd, None
+        if cmd.seq <= last:
             c["out_of_order"] += 1
             return "out_of_order", cmd, None
+        if last >= 0 and cmd.seq - last > cfg.max_seq_jump:
+            c["future"] += 1
+            return "future", cmd, None
         if self.state.mode == "HOLD":
             c["held"] += 1
             return "held", cmd, None

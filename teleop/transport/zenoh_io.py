@@ -28,6 +28,7 @@ import zenoh
 from teleop.clock import Clock
 from teleop.errors import ConfigError, TeleopError
 from teleop.messages import ENCODING, Keys
+from teleop.settings.one_line import zenoh_error_line
 from teleop.transport.acl import (
     ROLES,
     access_control,
@@ -152,7 +153,7 @@ class ZenohConfig:
             if self.secure is not None:
                 self.secure.apply(conf, now or dt.datetime.now(dt.UTC))
         except zenoh.ZError as exc:
-            raise TeleopError(f"zenoh configuration: {exc}") from None
+            raise TeleopError(f"zenoh configuration: {zenoh_error_line(str(exc))}") from None
         return conf
 
 
@@ -270,8 +271,8 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
     try:
         return zenoh.open(config.to_zenoh())
     except zenoh.ZError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise TeleopError(f"cannot open zenoh session: {first}") from None
+        line = zenoh_error_line(str(exc)) if str(exc).strip() else type(exc).__name__
+        raise TeleopError(f"cannot open zenoh session: {line}") from None
 
 
 def wait_for_liveliness(
