@@ -100,6 +100,14 @@ def test_outputs_land_in_the_mounted_folder():
 
 
 def test_dockerfile_installs_what_the_services_run():
+    """Every folder that pyproject.toml finds packages in is copied into the image."""
+    import tomllib
+
     text = (REPO / "Dockerfile").read_text()
-    for needed in ("requirements.lock", "COPY teleop", "COPY plant_server", "COPY operator"):
-        assert needed in text
+    found = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = [w for w in found["packages"]["find"]["where"] if w != "."]
+    top = [p.rstrip("*") for p in found["packages"]["find"]["include"]]
+    top = [t for t in top if (REPO / t).is_dir()]  # top-level packages (teleop, plant_server)
+    assert "link" in folders and "viewer" in folders and "teleop" in top
+    for needed in ("requirements.lock", *(f"COPY {f} ./{f}" for f in [*top, *folders])):
+        assert needed in text, needed
