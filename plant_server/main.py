@@ -19,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from plant_server.config import PEERS, PlantServerConfig, default_pose
+from plant_server.control import register_actions
 from teleop.clock import ClockMode, WallClock
 from teleop.errors import ConfigError
 from teleop.loop.plant import (
@@ -57,6 +58,12 @@ DESCRIPTION = (
     "applied, with float32 stamps or longer than 256 bytes (teleop/messages/SCHEMA.md). "
     "SIGINT/SIGTERM or the end of --duration: hold, publish a final PlantStatus (mode STOPPED), "
     "write --report, exit 0; the report is written on an error too."
+)
+
+ACTIONS_TEXT = (
+    "With an action, a client of a running plant instead: teleop plant hold | rearm | status "
+    "sends that PlantControl and prints the PlantStatus reply as JSON (exit 2 if no plant "
+    "answers within --timeout)."
 )
 
 
@@ -173,11 +180,16 @@ def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``teleop plant`` to the root parser."""
-    p = sub.add_parser("plant", help="serve the simulated arm over Zenoh", description=DESCRIPTION)
+    """Add ``teleop plant`` (and its ``hold``, ``rearm``, ``status`` actions) to the root parser."""
+    p = sub.add_parser(
+        "plant",
+        help="serve the simulated arm over Zenoh (and hold, rearm or query it)",
+        description=DESCRIPTION + " " + ACTIONS_TEXT,
+    )
     add_plant_flags(p)
     add_zenoh_flags(p)
     p.set_defaults(func=run_command)
+    register_actions(p)  # teleop plant hold | rearm | status: plant_server.control
 
 
 def run_command(args: argparse.Namespace) -> int:

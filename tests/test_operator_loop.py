@@ -77,11 +77,11 @@ class Bench:
         return out
 
 
-def joint_state(seq: int, q, qd=None, tau=None) -> bytes:
+def joint_state(seq: int, q, qd=None, tau=None, mode: str = "ACTIVE") -> bytes:
     qd = np.zeros(7) if qd is None else qd
     tau = np.zeros(7) if tau is None else tau
     return encode(JointState(seq=seq, t_s=seq / RATE_HZ, wall_s=0.0, q=np.asarray(q, float),
-                             qd=qd, tau_applied=tau, mode="ACTIVE", last_cmd_seq=-1))  # fmt: skip
+                             qd=qd, tau_applied=tau, mode=mode, last_cmd_seq=-1))  # fmt: skip
 
 
 def with_nan_q(payload: bytes, seq: int) -> bytes:
@@ -237,3 +237,116 @@ def test_a_stopped_plant_ends_the_run_other_statuses_do_not(arm):
     b.batch(2, (joint_state(1, Q0),))
     assert b.new_commands() == [] and b.node.stats.ticks == 2
     assert b.node.report()["end_reason"] == b.node.end_reason
+
+
+# --- (e) the plant holding: no commands, D̂ frozen -----------------------------------------------
+
+
+def wobble(k: int) -> np.ndarray:
+    """A measured pose off the model's prediction, so that the adaptive D̂ moves."""
+    return Q0 + 0.05 * np.sin(k / 10)
+
+
+def feed(bench: Bench, k: int, states: tuple[bytes, ...], clock: ClockMode) -> None:
+    """Tick k with these states: a StateBatch (lockstep), or by hand as ``run_realtime`` ticks."""
+    if clock is ClockMode.LOCKSTEP:
+        bench.batch(k, states)
+        return
+    bench.clock.advance_to(k / RATE_HZ)
+    for payload in states:
+        bench.node.absorb(payload)
+    if bench.node.state is not None:
+        bench.node.tick(k / RATE_HZ, sent_at_s=k / RATE_HZ)
+
+
+@pytest.mark.parametrize("clock", [ClockMode.REALTIME, ClockMode.LOCKSTEP])
+@pytest.mark.parametrize("source", ["status", "state"])
+def test_while_the_plant_holds_the_delay_estimate_stays(arm, source, clock):
+    """The same states to two operators; one learns the plant holds for ticks 20..59 (from a
+    PlantStatus, its states delayed; or from the states' mode), then is re-armed (INIT). The
+    other never holds: its D̂ moves on. In realtime the one that holds sends no command
+    meanwhile (only telemetry); in lockstep it answers each tick (the protocol's one command per
+    tick), D̂ frozen."""
+    config = OperatorLoopConfig(duration_s=2.0, clock=clock)
+    held, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
+    hold, rearm, n = 20, 60, 100
+    d_held, d_twin = [], []
+    for k in range(n):
+        mode = "HOLD" if hold <= k < rearm else "ACTIVE"
+        feed(twin, k, (joint_state(k, wobble(k)),), clock)
+        if source == "status" and k in (hold, rearm):
+            held.clock.advance_to(k / RATE_HZ)
+            held.status(mode if k == hold else "INIT")
+        if source == "state":
+            feed(held, k, (joint_state(k, wobble(k), mode=mode),), clock)
+        else:  # the states of the hold are late (the status comes straight from the plant)
+            feed(held, k, (joint_state(k, wobble(k)),) if mode == "ACTIVE" else (), clock)
+        d_held.append(held.node.controller.delay_estimate_s)
+        d_twin.append(twin.node.controller.delay_estimate_s)
+        if k == hold - 1:
+            assert d_held == d_twin  # the same run until the plant holds
+            assert len(held.new_commands()) == len(held.new_telemetry()) == hold
+    node = held.node
+    assert not node.plant_holds and node.stats.hold_ticks == rearm - hold
+    assert node.report()["hold_ticks"] == rearm - hold
+    assert set(d_held[hold - 1 : rearm]) == {d_held[hold - 1]}  # frozen through the hold
+    assert abs(d_twin[rearm - 1] - d_twin[hold - 1]) > 0.1  # ... while the twin's moved on
+    assert d_held[-1] != d_held[rearm - 1]  # and it adapts again after the re-arm
+    cmds, tele = held.new_commands(), held.new_telemetry()
+    if clock is ClockMode.REALTIME:  # no command, no trace row while held
+        ticked = list(range(rearm, n))
+        assert node.stats.ticks == n - (rearm - hold)
+        assert all(not m.tau_cmd.any() for m in tele[: rearm - hold])  # nothing commanded
+    else:  # one command per tick, D̂ frozen
+        ticked = list(range(hold, n))
+        assert node.stats.ticks == n
+    assert [c.seq for c in cmds] == list(range(hold, hold + len(ticked)))  # no gap in seq
+    assert [c.t_s for c in cmds] == [k / RATE_HZ for k in ticked]
+    assert len(node.recorder.trace().t_s) == node.stats.ticks
+    # telemetry on every tick, its own seq without a gap, D̂ frozen while held
+    assert [m.seq for m in tele] == list(range(hold, n))
+    assert [m.t_s for m in tele] == [k / RATE_HZ for k in range(hold, n)]
+    assert [m.delay_estimate_s for m in tele[: rearm - hold]] == d_held[hold:rearm]
+    assert twin.node.stats.hold_ticks == 0 and len(twin.new_commands()) == n
+
+
+def test_a_late_state_from_before_a_rearm_does_not_bring_the_hold_back(arm):
+    b = small_bench(arm)
+    b.batch(0, (joint_state(0, Q0),))
+    b.clock.advance_to(0.05)
+    b.status("HOLD", "hold requested on plant/control")
+    b.batch(5)
+    assert b.node.plant_holds and b.node.stats.hold_ticks == 1
+    b.clock.advance_to(0.08)
+    b.status("INIT")
+    b.batch(8, (joint_state(7, Q0, mode="HOLD"),))  # stamped 0.07 s, before the re-arm
+    assert not b.node.plant_holds and b.node.stats.hold_ticks == 1
+    assert [c.state_seq for c in b.new_commands()] == [0, 0, 7]  # lockstep answers tick 5 too
+
+
+def test_compute_without_adapting_keeps_the_estimate_and_the_default_is_the_paper_law(arm):
+    from teleop.control.controller import ControllerConfig, DelayAdaptiveController, gravity_hold
+
+    def controller() -> DelayAdaptiveController:
+        return DelayAdaptiveController(
+            arm, pick_and_place(), ControllerConfig(), gravity_hold(arm, Q0)
+        )
+
+    a, b, c = controller(), controller(), controller()
+    d_frozen = c.delay_estimate_s
+    for k in range(60):
+        t, x = k / RATE_HZ, np.concatenate((wobble(k), np.zeros(7)))
+        out_a = a.step(t, x)
+        out_b = b.compute(t, x, adapt=True)
+        b.commit(t, out_b.tau_sent)
+        frozen = k >= 30
+        out_c = c.compute(t, x, adapt=not frozen)
+        c.commit(t, out_c.tau_sent)
+        assert np.array_equal(out_a.tau_sent, out_b.tau_sent)  # adapt=True is step's compute
+        assert a.delay_estimate_s == b.delay_estimate_s
+        if frozen:
+            assert out_c.prediction_error == 0.0 and c.delay_estimate_s == d_frozen
+            assert out_c.delay_estimate_s == d_frozen  # the horizon it predicted over
+        else:
+            d_frozen = c.delay_estimate_s
+    assert a.delay_estimate_s != d_frozen

@@ -270,11 +270,21 @@ class DelayAdaptiveController:
         )
         return float(np.linalg.norm(res.x_end - x))
 
-    def compute(self, t_s: float, x: np.ndarray) -> ControlOutput:
+    def compute(self, t_s: float, x: np.ndarray, *, adapt: bool = True) -> ControlOutput:
         """The command for time ``t_s`` from the measured state ``x`` = [q, q̇] (14,).
 
         Updates D̂ and the state history; the command enters the input history only with
         :meth:`commit` (or use :meth:`step`, which does both at ``t_s``).
+
+        Args:
+            t_s: The tick time, in [s]; later than the previous call's.
+            x: The measured state [q, q̇], (14,).
+            adapt: False: no step of (33)-(34) on this tick, whatever the mode (D̂ stays as it
+                is, the prediction error is 0); the state is still remembered and the
+                adaptation's clock moves to ``t_s``, so the next adaptive step spans one period,
+                not the pause. For ticks whose command the plant would not apply (it holds:
+                :class:`~teleop.loop.operator.OperatorNode`). True (the default) is the
+                paper's law, bit for bit.
         """
         cfg = self.config
         x = np.array(x, dtype=float)
@@ -282,7 +292,7 @@ class DelayAdaptiveController:
             raise ValueError(f"tick time {t_s} does not follow {self._last_t}")
         self._remember_state(t_s, x)
         err = 0.0
-        if self.adapts:
+        if self.adapts and adapt:
             err = self._adapt(t_s, x)
         self._last_t = t_s
         horizon = self.delay_estimate_s if self.predicts else 0.0

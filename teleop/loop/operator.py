@@ -19,10 +19,21 @@ user's class that returns a wrong shape or a non-finite command is a one-line er
 garbled message). A tick misses its deadline when its compute time exceeds the command period.
 A PlantStatus with mode STOPPED ends the run. The stopwatch measuring compute time is injected
 like the clock.
+
+While the plant holds (HOLD: its mode as the newest, by plant time, of the states and
+PlantStatus messages received says), the built-in controller does not adapt
+(``compute(..., adapt=False)``): D̂ stays where it was when the plant began to hold, and the
+first adaptive step after the re-arm spans one period, not the whole hold. Such a tick is
+counted in ``hold_ticks``. In realtime it sends no command (the gate would only count it
+``held``) and records no trace row; its ControllerTelemetry shows D̂ and a zero ``tau_cmd``
+(a user's class is not called, and its D̂ shows as last published). In
+lockstep the protocol needs one command per tick (:mod:`teleop.loop.lockstep`, step 3), so the
+tick is answered as usual, with D̂ frozen, and the gate counts the command held.
 """
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,8 +42,13 @@ from pathlib import Path
 import numpy as np
 
 from teleop.clock import Clock, ClockMode
-from teleop.control.controller import ControllerConfig, controller_class, gravity_hold
-from teleop.control.interface import Controller, check_output
+from teleop.control.controller import (
+    ControllerConfig,
+    DelayAdaptiveController,
+    controller_class,
+    gravity_hold,
+)
+from teleop.control.interface import Controller, ControlOutput, check_output
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.loop.lockstep import serve_lockstep, tick_count
 from teleop.loop.recorder import TraceRecorder
@@ -46,7 +62,7 @@ from teleop.messages import (
     decode,
     encode,
 )
-from teleop.robot.arm import ArmModel
+from teleop.robot.arm import NQ, ArmModel
 from teleop.stats import summary
 from teleop.trajectory import JointTrajectory
 from teleop.transport.base import Inbox, Sample, Transport
@@ -90,13 +106,18 @@ class OperatorLoopConfig:
 
 @dataclass
 class OperatorStats:
-    """Counters of one run."""
+    """Counters of one run.
+
+    ``hold_ticks``: ticks while the plant held, D̂ frozen; in realtime skipped (nothing sent, not
+    in ``ticks``), in lockstep answered (in ``ticks``; see the module's text).
+    """
 
     ticks: int = 0
     invalid_states: int = 0
     skipped_states: int = 0
     out_of_order_states: int = 0
     deadline_misses: int = 0
+    hold_ticks: int = 0
     compute_times_s: list[float] = field(default_factory=list)
 
     def summary(self) -> dict[str, object]:
@@ -108,6 +129,7 @@ class OperatorStats:
             "skipped_states": self.skipped_states,
             "out_of_order_states": self.out_of_order_states,
             "deadline_misses": self.deadline_misses,
+            "hold_ticks": self.hold_ticks,
             "compute_time_p50_ms": cpu["median"],
             "compute_time_p99_ms": cpu["p99"],
             "compute_time_max_ms": cpu["max"],
@@ -161,9 +183,23 @@ class OperatorNode:
         self.controller: Controller | None = None
         self.state: JointState | None = None
         self.end_reason: str | None = None
+        self.plant_mode: str | None = None
+        self._mode_t_s = -np.inf  # plant time of the message plant_mode comes from
         self.duration_s = self._duration_s()
         self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
-        self._seq = 0
+        self._seq = 0  # of the next command
+        self._telemetry_seq = 0  # of the next ControllerTelemetry
+        self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
+
+    @property
+    def plant_holds(self) -> bool:
+        """True while the newest plant mode received (state or PlantStatus) is HOLD."""
+        return self.plant_mode == "HOLD"
+
+    def note_mode(self, t_s: float, mode: str) -> None:
+        """Take the plant's ``mode`` at plant time ``t_s`` unless a later one is known."""
+        if t_s >= self._mode_t_s:
+            self.plant_mode, self._mode_t_s = mode, t_s
 
     @property
     def done(self) -> bool:
@@ -192,6 +228,7 @@ class OperatorNode:
             self.stats.out_of_order_states += 1
             return False
         self.state = state
+        self.note_mode(state.t_s, state.mode)
         return True
 
     def on_sample(self, sample: Sample) -> None:
@@ -210,11 +247,12 @@ class OperatorNode:
             self.end_reason = "duration"
 
     def on_status(self, payload: bytes) -> None:
-        """A PlantStatus: STOPPED ends the run."""
+        """A PlantStatus: its mode is noted; STOPPED ends the run."""
         try:
             status = decode(payload, expected=PlantStatus)
         except DecodeError:
             return
+        self.note_mode(status.t_s, status.mode)
         if status.mode == "STOPPED":
             self.end_reason = f"the plant stopped ({status.hold_reason})"
 
@@ -230,13 +268,19 @@ class OperatorNode:
         """
         state = self.state
         assert state is not None
+        holds = self.plant_holds
+        if holds:
+            self.stats.hold_ticks += 1
+            if self.config.clock is ClockMode.REALTIME:
+                self._skip_hold_tick(t_s, state)
+                return
         cfg = self.config.controller
         if self.controller is None:
             cls = controller_class(cfg)
             self.controller = cls(self.arm, self.trajectory, cfg, gravity_hold(self.arm, state.q))
         x = np.concatenate((state.q, state.qd))
         c0 = self.stopwatch()
-        out = self.controller.compute(t_s, x)
+        out = self._compute(t_s, x, adapt=not holds)
         cpu = self.stopwatch() - c0
         check_output(out, cfg.label)
         sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
@@ -252,22 +296,51 @@ class OperatorNode:
         if cpu > cfg.period_s:
             stats.deadline_misses += 1
         q_ref = self.trajectory.derivative(t_s, 0)
-        self.transport.publish(
-            self.keys.controller_telemetry,
-            encode(
-                ControllerTelemetry(
-                    seq=seq, t_s=t_s, wall_s=wall_s, delay_estimate_s=out.delay_estimate_s,
-                    prediction_error=out.prediction_error, compute_time_s=cpu,
-                    deadline_misses=stats.deadline_misses, q_ref=q_ref,
-                    tau_cmd=np.nan_to_num(out.tau_cmd, nan=0.0, posinf=0.0, neginf=0.0),
-                    state_seq=state.seq,
-                )
-            ),
-        )  # fmt: skip
+        tau_cmd = np.nan_to_num(out.tau_cmd, nan=0.0, posinf=0.0, neginf=0.0)
+        self._telemetry(t_s, wall_s, out.delay_estimate_s, out.prediction_error, cpu, q_ref,
+                        tau_cmd, state.seq)  # fmt: skip
         self.recorder.add(t_s, state, q_ref, out.tau_cmd, out.delay_estimate_s, cpu, seq)
         stats.compute_times_s.append(cpu)
         stats.ticks += 1
         self._seq += 1
+
+    def _compute(self, t_s: float, x: np.ndarray, adapt: bool) -> ControlOutput:
+        """The controller's output; ``adapt=False`` reaches a controller that takes it."""
+        assert self.controller is not None
+        if not adapt and _takes_adapt(self.controller):
+            return self.controller.compute(t_s, x, adapt=False)
+        return self.controller.compute(t_s, x)
+
+    def _telemetry(self, t_s: float, wall_s: float, delay_estimate_s: float, error: float,
+                   cpu_s: float, q_ref: np.ndarray, tau_cmd: np.ndarray,
+                   state_seq: int) -> None:  # fmt: skip
+        """Publish one ControllerTelemetry (its own seq: the command's until a skipped tick)."""
+        self.transport.publish(
+            self.keys.controller_telemetry,
+            encode(
+                ControllerTelemetry(
+                    seq=self._telemetry_seq, t_s=t_s, wall_s=wall_s,
+                    delay_estimate_s=delay_estimate_s, prediction_error=error,
+                    compute_time_s=cpu_s, deadline_misses=self.stats.deadline_misses,
+                    q_ref=q_ref, tau_cmd=tau_cmd, state_seq=state_seq,
+                )
+            ),
+        )  # fmt: skip
+        self._delay_estimate_s = delay_estimate_s
+        self._telemetry_seq += 1
+
+    def _skip_hold_tick(self, t_s: float, state: JointState) -> None:
+        """Realtime, the plant holding: no command; the built-in controller sees the state
+        without adapting; telemetry with D̂ as it stands and a zero ``tau_cmd`` (nothing
+        commanded), so that a viewer sees the operator waiting; no trace row."""
+        c0 = self.stopwatch()
+        d_hat = self._delay_estimate_s
+        if self.controller is not None and _takes_adapt(self.controller):
+            out = self._compute(t_s, np.concatenate((state.q, state.qd)), adapt=False)
+            d_hat = out.delay_estimate_s
+        cpu = self.stopwatch() - c0
+        q_ref = self.trajectory.derivative(t_s, 0)
+        self._telemetry(t_s, self.clock.wall_s(), d_hat, 0.0, cpu, q_ref, np.zeros(NQ), state.seq)
 
     def report(self) -> dict[str, object]:
         """The stats, the end reason and the per-tick sequence numbers (to join the truth)."""
@@ -282,6 +355,14 @@ class OperatorNode:
         """Write the ticks so far as ``timeseries.csv`` (``delay_true_s`` NaN: see the recorder)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         self.recorder.trace().write_csv(path)
+
+
+def _takes_adapt(controller: Controller) -> bool:
+    """Whether it is the built-in controller (or a subclass) whose ``compute`` takes ``adapt``
+    (a subclass may override it without)."""
+    return isinstance(controller, DelayAdaptiveController) and (
+        "adapt" in inspect.signature(controller.compute).parameters
+    )
 
 
 def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
