@@ -199,7 +199,7 @@ def run_command(args: argparse.Namespace) -> int:
     install_termination_handlers()
     arm = load_arm()
     config = config_from_args(args, arm)
-    if config.loop.clock is ClockMode.REALTIME:  # can this machine keep up? ~100 steps, ~3 ms
+    if config.loop.clock is ClockMode.REALTIME:  # can this machine keep up? 140 steps, ~4 ms
         probe = Plant(arm, config.q0, config.physics, config.gate)
         check_physics_rate(config.physics.physics_rate_hz, step_cost_s(probe, time.perf_counter))
     keys = Keys(args.prefix)

@@ -196,3 +196,26 @@ def test_the_operator_writes_its_trace_and_stats_on_a_timeout_and_on_sigterm(tmp
         assert stats["end_reason"].startswith(reason), stats["end_reason"]
         trace = RunTrace.read_csv(tmp_path / f"{name}.csv")
         assert len(trace) == stats["ticks"] > 50
+
+
+def test_the_physics_cost_probe_ignores_a_moment_of_load(arm):
+    """The start-up probe takes the fastest batch: one preempted batch (a busy machine, as
+    in the test suite) must not make the plant refuse its default rate."""
+    from teleop.loop.plant import check_physics_rate, step_cost_s
+    from teleop.sim.gate import GateConfig
+    from teleop.sim.plant import Plant
+
+    # (start, end) of each batch in [ms]: the warm-up, then four, the second one stalled 50 ms
+    reads = iter(t * 1e-3 for t in [0, 5, 5, 6, 6, 57, 57, 58, 58, 59])
+
+    def stopwatch() -> float:
+        return next(reads)
+
+    from teleop.sim.dynamics import PlantConfig
+
+    plant = Plant(arm, pick_and_place().derivative(0.0, 0), PlantConfig(), GateConfig())
+    cost = step_cost_s(plant, stopwatch, steps=20, batches=4)
+    assert cost == pytest.approx(1e-3 / 20)  # each batch reads 1 ms; the stalled one is ignored
+    check_physics_rate(1000.0, cost)  # 50 µs per step: 1 kHz fits
+    with pytest.raises(Exception, match="--physics-rate"):
+        check_physics_rate(1000.0, 0.05 / 20)  # what the stalled batch alone would say

@@ -93,12 +93,21 @@ def check_physics_rate(physics_rate_hz: float, step_cost_s: float | None = None)
         )
 
 
-def step_cost_s(plant: Plant, stopwatch: Callable[[], float], steps: int = 100) -> float:
-    """The wall time of one physics step of ``plant``, in [s]: ``steps`` steps are integrated,
-    so pass a throwaway plant. ``stopwatch`` is e.g. ``time.perf_counter``."""
-    t0_s, w0 = plant.t_s, stopwatch()
-    plant.run_until(t0_s + steps * plant.dynamics.config.dt_s)
-    return (stopwatch() - w0) / steps
+def step_cost_s(
+    plant: Plant, stopwatch: Callable[[], float], steps: int = 20, batches: int = 6
+) -> float:
+    """The wall time of one physics step of ``plant``, in [s]: the fastest of ``batches``
+    batches of ``steps`` steps, after one warm-up batch, so that a moment of load on a busy
+    machine (another process preempting this one) does not count as the step's cost. Pass a
+    throwaway plant. ``stopwatch`` is e.g. ``time.perf_counter``."""
+    dt_s, best = plant.dynamics.config.dt_s, float("inf")
+    for i in range(batches + 1):
+        t0_s, w0 = plant.t_s, stopwatch()
+        plant.run_until(t0_s + steps * dt_s)
+        cost = (stopwatch() - w0) / steps
+        if i > 0:  # the first batch warms the caches up
+            best = min(best, cost)
+    return best
 
 
 class LockstepTimeoutError(TeleopError):
