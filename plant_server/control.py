@@ -13,15 +13,17 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import typing
 from dataclasses import fields
 
-from teleop.errors import ConfigError, DecodeError, TeleopError
-from teleop.messages import ENCODING, PLANT_OPS, Keys, PlantControl, PlantStatus, decode, encode
-from teleop.settings.one_line import one_line_errors
+from teleop.errors import ConfigError, TeleopError
+from teleop.messages import PLANT_OPS, Keys, PlantControl, PlantStatus
 from teleop.transport.zenoh_io import (
+    NoAnswerError,
+    RejectedError,
     ZenohConfig,
     add_zenoh_flags,
-    open_session,
+    control_query,
     zenoh_config_from_args,
 )
 
@@ -84,26 +86,14 @@ def query_plant(
         TeleopError: the plant refused the request (its one-line reason), its reply does not
             decode, or the session cannot open.
     """
-    deadline = time.monotonic() + timeout_s
-    payload = encode(request)
-    with one_line_errors():
-        session = open_session(zenoh_config)
-    with session:
-        while (left := deadline - time.monotonic()) > 0:
-            for r in session.get(
-                keys.plant_control, payload=payload, encoding=ENCODING, timeout=left
-            ):
-                if r.ok is not None:
-                    try:
-                        return decode(r.ok.payload.to_bytes(), expected=PlantStatus)
-                    except DecodeError as e:
-                        raise TeleopError(f"unreadable reply from the plant: {e}") from None
-                reason = " ".join(r.err.payload.to_string().split())
-                if reason == "Timeout":  # Zenoh's own error when the queryable stays silent
-                    raise NoPlantAnswerError(_no_answer(keys, timeout_s))
-                raise TeleopError(f"the plant refused it: {reason}")
-            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
-    raise NoPlantAnswerError(_no_answer(keys, timeout_s))
+    try:
+        reply = control_query(zenoh_config, keys.plant_control, request, PlantStatus, timeout_s,
+                              "the plant")  # fmt: skip
+    except NoAnswerError:
+        raise NoPlantAnswerError(_no_answer(keys, timeout_s)) from None
+    except RejectedError as e:
+        raise TeleopError(f"the plant refused it: {e}") from None
+    return typing.cast(PlantStatus, reply)
 
 
 def _no_answer(keys: Keys, timeout_s: float) -> str:

@@ -17,17 +17,21 @@ from dataclasses import replace
 
 from teleop.clock import ClockMode, WallClock
 from teleop.errors import ConfigError, DecodeError
-from teleop.loop.link import COMMAND, LinkNode, one_line, run_lockstep, run_realtime
-from teleop.messages import ENCODING, Keys, LinkControl, decode, encode
+from teleop.loop.link import COMMAND, LinkNode, run_lockstep, run_realtime
+from teleop.messages import Keys, LinkControl
 from teleop.settings.flags import add_flags, build, check_output
 from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
+    NoAnswerError,
+    RejectedError,
+    UnreadableReplyError,
     ZenohConfig,
     ZenohTransport,
     add_zenoh_flags,
+    control_query,
     open_session,
     zenoh_config_from_args,
 )
@@ -229,26 +233,13 @@ def query_link(
         LinkRejectedError: the link refused the request (its one-line reason).
         TeleopError: the session cannot open.
     """
-    deadline = time.monotonic() + timeout_s
-    payload = encode(request)
-    with one_line_errors():
-        session = open_session(zenoh_config)
-    with session:
-        while (left := deadline - time.monotonic()) > 0:
-            for r in session.get(
-                keys.link_control, payload=payload, encoding=ENCODING, timeout=left
-            ):
-                if r.ok is not None:
-                    try:
-                        return decode(r.ok.payload.to_bytes(), expected=LinkControl)
-                    except DecodeError as e:
-                        raise LinkRejectedError(f"unreadable reply from the link: {e}") from None
-                reason = r.err.payload.to_string()
-                if reason == "Timeout":  # Zenoh's own error when the queryable stays silent
-                    raise NoLinkAnswerError
-                raise LinkRejectedError(one_line(reason))
-            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
-    raise NoLinkAnswerError
+    try:
+        return control_query(zenoh_config, keys.link_control, request, LinkControl, timeout_s,
+                             "the link")  # fmt: skip
+    except NoAnswerError:
+        raise NoLinkAnswerError from None
+    except (RejectedError, UnreadableReplyError) as e:
+        raise LinkRejectedError(str(e)) from None
 
 
 def _request(op: str, settings: dict[str, object]) -> LinkControl:

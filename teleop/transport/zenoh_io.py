@@ -26,8 +26,8 @@ from typing import NamedTuple
 import zenoh
 
 from teleop.clock import Clock
-from teleop.errors import ConfigError, TeleopError
-from teleop.messages import ENCODING, Keys
+from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.messages import ENCODING, Keys, decode, encode
 from teleop.settings.one_line import zenoh_error_line
 from teleop.transport.acl import (
     ROLES,
@@ -437,3 +437,56 @@ class ZenohQueries:
         """The next request, or None."""
         q = self._queryable.try_recv()
         return None if q is None else ZenohQuery(q, self._key)
+
+
+class NoAnswerError(TeleopError):
+    """Nothing answered a control query within its timeout."""
+
+
+class RejectedError(TeleopError):
+    """The queryable answered a control query with an error (its reason, on one line)."""
+
+
+class UnreadableReplyError(TeleopError):
+    """A control query's reply does not decode as the expected message."""
+
+
+def control_query(zenoh_config: ZenohConfig, key: str, request: object, expected: type,
+                  timeout_s: float, what: str) -> object:  # fmt: skip
+    """Send one control request to ``key`` and return the decoded reply.
+
+    Retries while no queryable is known yet (a fresh session learns the server's declarations
+    a moment after it connects); a query without replies reached no server, so a retry never
+    applies a request twice.
+
+    Args:
+        request: The message to send (encoded with :func:`teleop.messages.encode`).
+        expected: The reply's message class.
+        what: The server's name in error messages ("the link", "the plant").
+
+    Raises:
+        NoAnswerError: nothing answered within ``timeout_s`` [s].
+        RejectedError: the server refused the request.
+        UnreadableReplyError: its reply does not decode.
+        TeleopError: the session cannot open (one line).
+    """
+    from teleop.settings.one_line import one_line_errors
+
+    deadline = time.monotonic() + timeout_s
+    payload = encode(request)
+    with one_line_errors():
+        session = open_session(zenoh_config)
+    with session:
+        while (left := deadline - time.monotonic()) > 0:
+            for r in session.get(key, payload=payload, encoding=ENCODING, timeout=left):
+                if r.ok is not None:
+                    try:
+                        return decode(r.ok.payload.to_bytes(), expected=expected)
+                    except DecodeError as e:
+                        raise UnreadableReplyError(f"unreadable reply from {what}: {e}") from None
+                reason = " ".join(r.err.payload.to_string().split())
+                if reason == "Timeout":  # Zenoh's own error when the queryable stays silent
+                    raise NoAnswerError(f"no answer from {what} on {key}")
+                raise RejectedError(reason)
+            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+    raise NoAnswerError(f"no answer from {what} on {key}")
