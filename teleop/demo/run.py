@@ -1,7 +1,11 @@
 """Running the demo's plan: start the four processes, wait for the operator, stop, collect.
 
+Plant, link and viewer start together; the operator, whose first tick starts the run, once the
+three have declared their liveliness tokens.
+
 The processes run over Zenoh on loopback (peer mode, fixed endpoints, multicast scouting off, a
-full mesh of TCP links made in start order; mutual-TLS links under ``--secure``) under one
+full mesh of TCP links, each process connecting to those before it in the plan; mutual-TLS links
+under ``--secure``) under one
 :class:`~teleop.supervisor.Supervisor`; on any failure or Ctrl-C every child is stopped
 (SIGINT, then SIGKILL after a timeout).
 """
@@ -50,22 +54,26 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
     with Supervisor(run_dir / "logs", new_session=True) as sup:
         watch = ZenohConfig(connect=tuple(eps[r] for r in ROLES[:3]), secure=secure)
         with open_session(watch) as session:
+            # Plant, link and viewer start at once (each retries its connects until the others
+            # listen); the operator starts once all three have declared their tokens.
+            started = []
             for spec in specs[:-1]:
                 nice = VIEWER_NICENESS if spec.role == "viewer" else 0
-                child = sup.start(spec.role, spec.args, niceness=nice)
-                deadline = time.monotonic() + startup_timeout_s
+                started.append((spec.role, sup.start(spec.role, spec.args, niceness=nice)))
+            deadline = time.monotonic() + startup_timeout_s
+            for role, child in started:
                 while True:
                     try:
-                        wait_for_liveliness(session, [alive[spec.role]], timeout_s=1.0)
+                        wait_for_liveliness(session, [alive[role]], timeout_s=1.0)
                         break
                     except TeleopError:
                         if not child.alive():
                             raise TeleopError(
-                                f"the {spec.role} exited at start: {child.log_tail()}"
+                                f"the {role} exited at start: {child.log_tail()}"
                             ) from None
                         if time.monotonic() > deadline:
                             raise TeleopError(
-                                f"the {spec.role} did not come up within {startup_timeout_s:g} s"
+                                f"the {role} did not come up within {startup_timeout_s:g} s"
                             ) from None
         operator = sup.start("operator", specs[-1].args)
         realtime = settings.clock is ClockMode.REALTIME

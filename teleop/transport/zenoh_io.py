@@ -144,6 +144,7 @@ class ZenohConfig:
                 conf.insert_json5("mode", json.dumps(self.mode))
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
                 conf.insert_json5("scouting/gossip/enabled", "false")
+                conf.insert_json5("connect/retry", CONNECT_RETRY)
             if self.listen:
                 conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
             if self.connect:
@@ -156,6 +157,10 @@ class ZenohConfig:
             raise TeleopError(f"zenoh configuration: {zenoh_error_line(str(exc))}") from None
         return conf
 
+
+#: Retry a connect to an endpoint not up yet every 50 ms at first, at most every 0.5 s (Zenoh's
+#: default, 1 s doubling to 4 s, makes a peer started after the one connecting wait up to 4 s).
+CONNECT_RETRY = '{"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5}'
 
 #: What ``--secure`` does, for every command that takes it.
 SECURE_HELP = (
