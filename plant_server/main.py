@@ -32,8 +32,9 @@ from teleop.loop.plant import (
 )
 from teleop.messages import Keys
 from teleop.robot.arm import ArmModel
-from teleop.settings.flags import add_flags, build, check_output
+from teleop.settings.flags import add_flags, build
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
+from teleop.settings.outputs import check_writable
 from teleop.sim.plant import Plant
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
@@ -98,7 +99,7 @@ def config_from_args(args: argparse.Namespace, arm: ArmModel) -> PlantServerConf
     )
     stamp = "t_s" if config.loop.clock is ClockMode.LOCKSTEP else "wall_s"
     config = replace(config, gate=replace(config.gate, stamp=stamp))
-    check_output(config.report_path, "--report")
+    check_writable(config.report_path, "--report")
     return config
 
 

@@ -60,7 +60,9 @@ EXPECTED = {
 
 
 def flag_values(cmd: list[str], flag: str) -> list[str]:
-    return [v for f, v in zip(cmd, cmd[1:], strict=False) if f == flag]
+    """The values of ``flag`` in ``cmd``, given as ``flag value`` or as ``flag=value``."""
+    pairs = [v for f, v in zip(cmd, cmd[1:], strict=False) if f == flag]
+    return pairs + [w.split("=", 1)[1] for w in cmd if w.startswith(flag + "=")]
 
 
 def test_every_service_gets_the_paper_under_settings():

@@ -16,12 +16,13 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from teleop.clock import ClockMode, WallClock
-from teleop.errors import ConfigError, DecodeError
+from teleop.errors import DecodeError
 from teleop.loop.link import COMMAND, LinkNode, run_lockstep, run_realtime
 from teleop.messages import Keys, LinkControl
-from teleop.settings.flags import add_flags, build, check_output
+from teleop.settings.flags import add_flags, build
 from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
+from teleop.settings.outputs import check_writable
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
@@ -46,7 +47,8 @@ EFFECT_HELP = (
 KEYS_HELP = (
     "Keys (see teleop.settings.link): profile, delay_s, steps, ramp_to_s, ramp_duration_s, "
     "ramp_end_s, ramp_start_s, ramp_from_s, sin_*, trace_*, jitter, jitter_*, loss, loss_p, ge_*, "
-    "dup_p, reorder; trace_file=CSV is read by this command and sent as trace_t_s/trace_delay_s."
+    "dup_p, reorder; trace_file=CSV (columns t_s, delay_s; its t = 0 plays at the link's start "
+    "or at trace_start_s) is read by this command and sent as trace_t_s/trace_delay_s."
 )
 EXIT_HELP = "Exit status: 0 done, 1 no link answered within --timeout, 2 rejected or bad input."
 
@@ -88,12 +90,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="state-path impairment, repeatable (default: forward at once)",
-    )
-    p.add_argument(
-        "--trace-file",
-        metavar="FILE",
-        help="command-path delay trace, CSV with columns t_s, delay_s; its t = 0 plays at the "
-        "link's start (or at --set trace_start_s=S)",
     )
     add_zenoh_flags(p)
     p.set_defaults(func=run_process)
@@ -137,16 +133,11 @@ def config_from_args(args: argparse.Namespace) -> LinkProcessConfig:
     Raises:
         ConfigError: a flag or setting is invalid (named in the message).
     """
-    settings = parse_assignments(args.settings)
-    if args.trace_file is not None:
-        if "trace_file" in settings:
-            raise ConfigError("--trace-file", args.trace_file, "also given as --set trace_file")
-        settings["trace_file"] = args.trace_file
-    command = config_from_settings(resolve_trace_file(settings), at_s=0.0)
+    command = config_from_settings(resolve_trace_file(parse_assignments(args.settings)), at_s=0.0)
     state = config_from_settings(resolve_trace_file(parse_assignments(args.state_settings)))
     config = build(LinkProcessConfig, args)
     config = replace(config, loop=replace(config.loop, command=command, state=state))
-    check_output(config.report_path, "--report")
+    check_writable(config.report_path, "--report")
     return config
 
 

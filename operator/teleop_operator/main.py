@@ -19,8 +19,9 @@ from teleop.errors import ConfigError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
 from teleop.messages import Keys
-from teleop.settings.flags import add_flags, build, check_output
+from teleop.settings.flags import add_flags, build
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
+from teleop.settings.outputs import check_writable
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
@@ -81,8 +82,8 @@ def run_command(args: argparse.Namespace) -> int:
 
     install_termination_handlers()
     config = config_from_args(args)
-    check_output(config.trace_path, "--trace")
-    check_output(config.stats_path, "--stats")
+    check_writable(config.trace_path, "--trace")
+    check_writable(config.stats_path, "--stats")
     s = config.scenario
     arm = load_arm()
     trajectory = reference_for(s)

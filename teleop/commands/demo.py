@@ -5,12 +5,25 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
-from teleop.clock import ClockMode
 from teleop.commands.experiment import HOLD_LIMIT, add_allow_hold
+from teleop.demo.plan import DemoOptions
 from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
+from teleop.settings.flags import add_flags, build
+
+DESCRIPTION = (
+    "Starts `teleop plant`, `teleop link`, `teleop viewer` and `teleop operator` "
+    "as OS processes over Zenoh on loopback (peer mode, fixed endpoints, no multicast), "
+    "runs the scenario (default: paper-under in realtime), writes the recording, the "
+    "time series and metrics.json under --out, and stops every process. Every flag of "
+    "`teleop experiment` works here; with --clock lockstep the result is teleop "
+    "experiment's, bit for bit. Exit status: 0 a valid run that converged; 3 a valid run "
+    "that diverged; 2 bad input, a process that failed, or a run that was not a valid "
+    f"experiment: the plant held (HOLD) for more than {HOLD_LIMIT:.0%} of the time commands "
+    "were coming (unless --allow-hold), or applied no command. Every process's report is "
+    "written either way, and metrics.json says why (valid, invalid_reason)."
+)
 
 #: The exit status of a valid demo run that diverged (2 is bad input or an invalid run).
 EXIT_DIVERGED = 3
@@ -18,44 +31,24 @@ EXIT_DIVERGED = 3
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``teleop demo``."""
-    from teleop.demo.plan import DEFAULT_BASE_PORT
     from teleop.transport.zenoh_io import add_secure_flag
 
     p = sub.add_parser(
         "demo",
         help="run plant, link, operator and viewer as separate processes over Zenoh",
-        description="Starts `teleop plant`, `teleop link`, `teleop viewer` and `teleop operator` "
-        "as OS processes over Zenoh on loopback (peer mode, fixed endpoints, no multicast), "
-        "runs the scenario (default: paper-under in realtime), writes the recording, the "
-        "time series and metrics.json under --out, and stops every process. Every flag of "
-        "`teleop experiment` works here; with --clock lockstep the result is teleop "
-        "experiment's, bit for bit. Exit status: 0 a valid run that converged; 3 a valid run "
-        f"that diverged; 2 bad input, a process that failed, or a run that was not a valid "
-        f"experiment: the plant held (HOLD) for more than {HOLD_LIMIT:.0%}% of the time commands "
-        "were coming (unless --allow-hold), or applied no command. Every process's report is "
-        "written either way, and metrics.json says why (valid, invalid_reason).",
+        description=DESCRIPTION,
     )
     add_scenario_flags(p)
-    p.add_argument("--clock", choices=[c.value for c in ClockMode], default="realtime",
-                   help="realtime (default) or lockstep")  # fmt: skip
-    p.add_argument("--out", type=Path, default=Path("recordings"), help="output folder")
-    p.add_argument("--name", help="run folder name (default: <preset>-<clock>)")
-    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
-                   help=f"first of 4 TCP ports (default {DEFAULT_BASE_PORT})")  # fmt: skip
-    p.add_argument("--prefix", default="teleop/baxter", help="key-expression prefix")
-    p.add_argument("--serve", action="store_true", help="also serve a web viewer (headless)")
+    add_flags(p, DemoOptions)
     add_secure_flag(p)
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--print-compose", action="store_true",
-                   help="print docker-compose.yml (the same four processes in containers) "
-                   "and exit")  # fmt: skip
     add_allow_hold(p)
     p.set_defaults(func=main, preset="paper-under")
 
 
 def main(args: argparse.Namespace) -> int:
     """Plan, run, collect, summarize."""
-    if args.print_compose:
+    opts = build(DemoOptions, args)
+    if opts.print_compose:
         print(compose_text(), end="")
         return 0
     from teleop.commands.experiment import invalid_reason, summary_line
@@ -79,16 +72,16 @@ def main(args: argparse.Namespace) -> int:
     traj = reference_for(s)
     check_feasible(arm, traj)
     duration = run_duration_s(s, traj)
-    clock = ClockMode(args.clock)
+    clock = opts.clock
     settings = plan.DemoSettings(
-        name=args.name or f"{args.preset or 'custom'}-{clock.value}",
-        out_dir=args.out,
+        name=opts.name or f"{args.preset or 'custom'}-{clock.value}",
+        out_dir=opts.out_dir,
         clock=clock,
         scenario=s,
         duration_s=duration,
-        base_port=args.base_port,
-        prefix=args.prefix,
-        viewer_args=("--serve",) if args.serve else (),
+        base_port=opts.base_port,
+        prefix=opts.prefix,
+        viewer_args=("--serve",) if opts.serve else (),
         secure=args.secure,
     )
     run_dir = settings.run_dir
@@ -125,7 +118,7 @@ def main(args: argparse.Namespace) -> int:
         | {"channels": _without_truth(link.get("channels", {}))},
     )
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    if not args.no_figures:
+    if opts.figures:
         from teleop.experiment.figures import write_run_figures
 
         write_run_figures(trace, run_dir, effort_limit_Nm=arm.effort_limit_Nm,

@@ -18,6 +18,10 @@ from teleop.clock import ClockMode
 from teleop.errors import ConfigError
 from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
+from teleop.messages.keys import Keys
+from teleop.settings.flags import flag, to_argv
+from teleop.sim.dynamics import PlantConfig
+from teleop.sim.gate import GateConfig
 
 ROLES = ("plant", "link", "viewer", "operator")  # start order
 VIEWER_NICENESS = 10
@@ -25,6 +29,23 @@ DEFAULT_BASE_PORT = 7447
 #: The lockstep plant waits this long for the other three to come up (each loads the arm model)
 #: and then for each batch, in wall [s]: generous, for a loaded machine.
 LOCKSTEP_WAIT_S = 60.0
+DEFAULT_PREFIX = Keys.prefix
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """The demo's own flags (the scenario's are ``teleop experiment``'s)."""
+
+    clock: ClockMode = flag(ClockMode.REALTIME, help="realtime or lockstep")
+    out_dir: Path = flag(Path("recordings"), name="--out", help="output folder")
+    name: str | None = flag(None, help="run folder name", show_default="<preset>-<clock>")
+    base_port: int = flag(DEFAULT_BASE_PORT, help="first of 4 TCP ports, one per process")
+    prefix: str = flag(DEFAULT_PREFIX, help="key-expression prefix")
+    serve: bool = flag(False, help="also serve a web viewer (headless)")
+    figures: bool = flag(True, help="write the PNG figures")
+    print_compose: bool = flag(
+        False, help="print docker-compose.yml (the same four processes in containers) and exit"
+    )
 
 
 @dataclass(frozen=True)
@@ -53,7 +74,7 @@ class DemoSettings:
     duration_s: float
     base_port: int = DEFAULT_BASE_PORT
     host: str = "127.0.0.1"
-    prefix: str = "teleop/baxter"
+    prefix: str = DEFAULT_PREFIX
     viewer_args: tuple[str, ...] = field(default_factory=tuple)
     secure: Path | None = None
 
@@ -87,7 +108,7 @@ class ProcessSpec:
     role_args: tuple[str, ...]
     listen: str
     connect: tuple[str, ...] = field(default_factory=tuple)
-    prefix: str = "teleop/baxter"
+    prefix: str = DEFAULT_PREFIX
     secure: Path | None = None
 
     @property
@@ -120,9 +141,8 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
     waypoints = ("--waypoints", str(s.waypoints_file)) if s.waypoints_file else ()
     role_args: dict[str, tuple[str, ...]] = {
         "plant": (
-            "plant", *clock, *rate, "--physics-rate", repr(s.plant.physics_rate_hz),
-            "--max-gap", repr(s.gate.max_gap_s), "--max-age", repr(s.gate.max_age_s),
-            "--max-future", repr(s.gate.max_future_s), "--max-seq-jump", str(s.gate.max_seq_jump),
+            "plant", *clock, *rate, *to_argv(PlantConfig, s.plant, every=True),
+            *to_argv(GateConfig, s.gate, skip=("stamp",), every=True),
             "--report", str(run / "plant_report.json"), *waypoints,
             *(("--duration", repr(settings.duration_s), "--wait-for", "operator,link,viewer",
                "--lockstep-timeout", repr(LOCKSTEP_WAIT_S)) if lockstep else ()),

@@ -9,13 +9,12 @@ KEY=VALUE settings of :mod:`teleop.settings.link`, for the command and the state
 from __future__ import annotations
 
 import argparse
-import typing
 from dataclasses import replace
 
 from teleop.errors import ConfigError
 from teleop.experiment.scenario import PRESETS, Scenario, preset
 from teleop.link import ConstantDelay, LinkConfig
-from teleop.settings.flags import add_flags, build, flag_text, to_argv
+from teleop.settings.flags import add_flags, flag_text, given, to_argv, with_values
 from teleop.settings.link import (
     apply_settings,
     parse_assignments,
@@ -64,22 +63,20 @@ def _link(base: LinkConfig, delay: float | None, words: list[str], flag: str) ->
 def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
     """The scenarios the flags describe: the preset's (or one custom run), flags applied.
 
+    Links and flags are applied in one step, so a new link may need a new ``--max-age``.
+
     Raises:
         ConfigError: naming the flag (not the internal field) that holds a bad value.
     """
     out = []
     for s in preset(args.preset) if args.preset else [Scenario()]:
-        link = _link(s.link, args.delay, args.link_set, "--link-set")
-        state = _link(s.state_link, None, args.state_link_set, "--state-link-set")
+        values = {
+            **given(Scenario, args),
+            "link": _link(s.link, args.delay, args.link_set, "--link-set"),
+            "state_link": _link(s.state_link, None, args.state_link_set, "--state-link-set"),
+        }
         try:
-            base = replace(s, link=link, state_link=state)
-        except ConfigError:  # the new link needs the new --max-age first
-            base = None
-        try:
-            if base is not None:
-                out.append(build(Scenario, args, base))
-            else:
-                out.append(replace(build(Scenario, args, s), link=link, state_link=state))
+            out.append(with_values(Scenario, s, values))
         except ConfigError as exc:
             field = "--max-age" if exc.field == "max_age_s" else exc.field
             raise ConfigError(field, exc.value, exc.requirement) from None
@@ -90,49 +87,38 @@ def scenario_argv(s: Scenario, links: bool = True) -> list[str]:
     """Flags that rebuild ``s`` in another process; without the links' if not ``links``."""
     argv = to_argv(Scenario, s, skip=("name", "link", "state_link"))
     if links:
-        argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--link-set", s.link))]
-        argv += [f"{f}={w}" for f, w in _pairs(link_set_words("--state-link-set", s.state_link))]
+        argv += link_set_words("--link-set=", s.link) + link_set_words(
+            "--state-link-set=", s.state_link
+        )
     return argv
 
 
-def _pairs(words: list[str]) -> list[tuple[str, str]]:
-    return list(zip(words[::2], words[1::2], strict=True))
-
-
 def link_set_words(flag: str, config: LinkConfig) -> list[str]:
-    """``flag KEY=VALUE`` pairs for every setting of ``config`` that differs from no impairment."""
+    """``flag KEY=VALUE`` for every setting of ``config`` that differs from no impairment (one
+    word ``flagKEY=VALUE`` if ``flag`` ends with ``=``)."""
     plain = wire_settings(settings_of(LinkConfig()))
     out: list[str] = []
     for key, value in wire_settings(settings_of(config)).items():
         if plain.get(key, object()) != value:
-            out += [flag, f"{key}={flag_text(value)}"]
+            word = f"{key}={flag_text(value)}"
+            out += [flag + word] if flag.endswith("=") else [flag, word]
     return out
-
-
-def scenario_parser() -> argparse.ArgumentParser:
-    """A parser of the scenario flags alone; its errors raise ConfigError instead of exiting."""
-    p = _RaisingParser(prog="scenario", add_help=False)
-    add_scenario_flags(p)
-    return p
-
-
-class _RaisingParser(argparse.ArgumentParser):
-    def error(self, message: str) -> typing.NoReturn:  # type: ignore[override]
-        raise ConfigError("flags", " ".join(self._argv), message)
-
-    def parse_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def]
-        self._argv = list(args or [])
-        return super().parse_args(args, namespace)
 
 
 def scenario_from_argv(argv: list[str] | tuple[str, ...], name: str = "custom") -> Scenario:
     """The one scenario that ``argv`` (as :func:`scenario_argv` writes it) describes.
 
     Raises:
-        ConfigError: a flag does not parse, or the flags describe several scenarios (a preset
-            of several runs).
+        ConfigError: a flag does not parse, or the flags describe several scenarios.
     """
-    found = scenarios_from_args(scenario_parser().parse_args(list(argv)))
+    p = argparse.ArgumentParser(prog="scenario", add_help=False, exit_on_error=False)
+    add_scenario_flags(p)
+    try:
+        args, extra = p.parse_known_args(list(argv))
+    except argparse.ArgumentError as exc:
+        raise ConfigError("flags", " ".join(argv), str(exc)) from None
+    found = [] if extra else scenarios_from_args(args)
     if len(found) != 1:
-        raise ConfigError("preset", " ".join(argv), f"describes {len(found)} runs, not one")
+        why = f"unrecognized {' '.join(extra)}" if extra else f"describes {len(found)} runs"
+        raise ConfigError("flags", " ".join(argv), why)
     return replace(found[0], name=name)
