@@ -11,6 +11,8 @@ Keys (under ``--prefix``, default ``teleop/baxter``; teleop/messages/SCHEMA.md):
     ``status/plant``  PlantStatus out, at ``status_rate_hz`` and at once on every mode change;
     ``plant/control`` queryable: PlantControl ``rearm`` | ``hold`` | ``status`` → the encoded
                       PlantStatus after the operation, or an error reply of one line;
+    ``plant/model``   queryable: → PlantModel (URDF text, joints, damping, limits, initial
+                      pose, rates, gravity compensation), for third-party operators;
     ``alive/plant``   liveliness token while the process runs.
 
 Modes (the gate's, :mod:`teleop.sim.gate`):

@@ -32,6 +32,10 @@ class PlantServerConfig:
         physics: The physics parameters.
         gate: The command gate (stale age, watchdog gap); its stamp follows the clock.
         initial_pose_rad: The pose the arm starts (and is held) at, (7,), in [rad].
+        gravity_compensation: While ACTIVE, apply sat(u + G(q)) instead of the command u, as
+            Baxter's torque mode does (:mod:`teleop.sim.plant`); for third-party operators
+            that command torque without gravity. Off by default, as in the paper's
+            experiments; never with the built-in operator, which commands G itself.
         wait_for: Peers (among ``PEERS``) whose liveliness tokens must exist before starting.
         report_path: Where to write the JSON report at exit; None for no report.
     """
@@ -40,6 +44,13 @@ class PlantServerConfig:
     physics: PlantConfig = field(default_factory=PlantConfig)
     gate: GateConfig = field(default_factory=GateConfig)
     initial_pose_rad: tuple[float, ...] = field(default_factory=default_pose)
+    gravity_compensation: bool = flag(
+        False,
+        help="while ACTIVE, add G(q) to the command at every physics step and clamp the sum to "
+        "the effort limits, as Baxter's torque mode does (INIT/HOLD holding is unchanged); for "
+        "operators that command torque without gravity. Not with teleop operator: the paper's "
+        "controller commands G itself, and with both the arm gets G twice",
+    )
     wait_for: tuple[str, ...] = flag(
         (), metavar="NAMES", help=f"peers among {','.join(PEERS)} to wait for before starting"
     )
@@ -58,6 +69,8 @@ class PlantServerConfig:
                 self.physics.physics_rate_hz,
                 f"must be >= the state rate {self.loop.rate_hz:g} Hz",
             )
+        if not isinstance(self.gravity_compensation, bool):
+            raise ConfigError("gravity_compensation", self.gravity_compensation, "must be a bool")
         unknown = [p for p in self.wait_for if p not in PEERS]
         if unknown:
             raise ConfigError("wait_for", ",".join(unknown), f"must be among {', '.join(PEERS)}")

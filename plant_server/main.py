@@ -49,7 +49,8 @@ DESCRIPTION = (
     "The simulated Baxter right arm (RK4 physics, command gate, watchdog, holding controller) "
     "served over Zenoh. Subscribes to <prefix>/cmd (realtime) or <prefix>/cmd/lockstep "
     "(lockstep); publishes JointState on <prefix>/state/raw and PlantStatus on "
-    "<prefix>/status/plant; answers PlantControl (rearm, hold, status) on <prefix>/plant/control; "
+    "<prefix>/status/plant; answers PlantControl (rearm, hold, status) on <prefix>/plant/control "
+    "and model queries on <prefix>/plant/model; "
     "liveliness token <prefix>/alive/plant. Modes: INIT holds the initial pose until the first "
     "valid command; ACTIVE applies commands (zero-order hold, clamped to the effort limits); HOLD "
     "(no valid command for --max-gap, or a hold request) holds the pose latched at that instant "
@@ -63,8 +64,9 @@ DESCRIPTION = (
 
 ACTIONS_TEXT = (
     "With an action, a client of a running plant instead: teleop plant hold | rearm | status "
-    "sends that PlantControl and prints the PlantStatus reply as JSON (exit 2 if no plant "
-    "answers within --timeout)."
+    "sends that PlantControl and prints the PlantStatus reply as JSON; teleop plant model "
+    "prints the PlantModel of <prefix>/plant/model (exit 2 if no plant answers within "
+    "--timeout)."
 )
 
 
@@ -145,9 +147,9 @@ def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict
     loop = config.loop
     clock = WallClock()
     transport = ZenohTransport(session, clock)
-    node = PlantNode(
-        Plant(arm, config.q0, config.physics, config.gate), loop, keys, transport, clock
-    )
+    plant = Plant(arm, config.q0, config.physics, config.gate,
+                  gravity_compensation=config.gravity_compensation)  # fmt: skip
+    node = PlantNode(plant, loop, keys, transport, clock)
     cmd_key = keys.command_lockstep if loop.clock is ClockMode.LOCKSTEP else keys.command
     inbox = transport.subscribe([cmd_key], INBOX_CAPACITY)
     queries = transport.queryable(keys.plant_control)

@@ -22,6 +22,7 @@ from teleop.messages import (
     LinkTelemetry,
     Message,
     PlantControl,
+    PlantModel,
     PlantStatus,
     StateBatch,
     TorqueCommand,
@@ -70,6 +71,15 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
         return PlantStatus(
             **head, mode="HOLD", hold_reason="command gap", **counters, last_applied_seq=9
         )
+    if cls is PlantModel:
+        return PlantModel(
+            **head, urdf="<robot name='baxter'>\u00e9</robot>",
+            joints="right_s0 right_s1 right_e0 right_e1 right_w0 right_w1 right_w2",
+            damping=np.full(7, 0.7), lower_limit=-np.abs(_vec(rng)) - 0.1,
+            upper_limit=np.abs(_vec(rng)), velocity_limit=np.full(7, 1.5),
+            effort_limit=np.array([50.0] * 4 + [15.0] * 3), q0=_vec(rng, 0.01),
+            physics_rate_hz=1000.0, state_rate_hz=100.0, gravity_compensation=True,
+        )  # fmt: skip
     if cls is CommandBatch:
         cmd = encode(sample(TorqueCommand, seed))
         return CommandBatch(
@@ -511,6 +521,7 @@ def test_default_key_layout() -> None:
         "link_control": k.link_control,
         "link_changes": k.link_changes,
         "plant_control": k.plant_control,
+        "plant_model": k.plant_model,
         "plant_alive": k.plant_alive,
         "link_alive": k.link_alive,
         "operator_alive": k.operator_alive,
@@ -529,6 +540,7 @@ def test_default_key_layout() -> None:
         "link_control": "teleop/baxter/link/control",
         "link_changes": "teleop/baxter/link/changes",
         "plant_control": "teleop/baxter/plant/control",
+        "plant_model": "teleop/baxter/plant/model",
         "plant_alive": "teleop/baxter/alive/plant",
         "link_alive": "teleop/baxter/alive/link",
         "operator_alive": "teleop/baxter/alive/operator",
@@ -541,7 +553,7 @@ def test_keys_follow_the_prefix_and_are_distinct() -> None:
     k = Keys("lab2/arm_right")
     props = [name for name, v in vars(Keys).items() if isinstance(v, property)]
     values = [getattr(k, name) for name in props]
-    assert len(props) == 17 and len(set(values)) == 17
+    assert len(props) == 18 and len(set(values)) == 18
     assert all(v.startswith("lab2/arm_right/") for v in values)
     assert Keys("solo").state == "solo/state"
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -1,8 +1,8 @@
 """The plant's side of the loop: :class:`~teleop.sim.plant.Plant` behind a transport.
 
 :class:`PlantNode` turns the plant's state into JointState and PlantStatus messages, takes
-commands and answers ``plant/control`` requests. It owns no thread and reads no clock of its own:
-its transport and clock are arguments. Two drivers run it:
+commands, answers ``plant/control`` requests and ``plant/model`` queries. It owns no thread and
+reads no clock of its own: its transport and clock are arguments. Two drivers run it:
 
 * lockstep (:meth:`PlantNode.start_lockstep` + :meth:`PlantNode.on_sample`): tick k publishes
   ``JointState(seq=k, t_s=k/rate_hz)``; the ``CommandBatch`` of tick k integrates [t_k, t_k+1)
@@ -404,11 +404,31 @@ class PlantNode:
             req = decode(payload, expected=PlantControl)
         except DecodeError as exc:
             return " ".join(f"plant/control: {exc}".split())[:MAX_REASON]
+        if req.op == "model":
+            return f"plant/control: ask {self.keys.plant_model} for the model"
         if req.op == "rearm":
             self.plant.rearm()
         elif req.op == "hold" and self.plant.gate.mode != "HOLD":
             self.plant.request_hold("hold requested on plant/control")
         return encode(self.status())
+
+    # --- model -----------------------------------------------------------------------------
+
+    def serve_model(self, queries: Queries) -> None:
+        """Answer every waiting ``plant/model`` query with the encoded PlantModel, or a one-line
+        error. The query is a bare get or carries a PlantControl with op "model"; nothing
+        changes (under ``--secure`` every role may ask)."""
+        while (query := queries.try_recv()) is not None:
+            self.queries += 1
+            try:
+                if query.payload and decode(query.payload, PlantControl).op != "model":
+                    raise DecodeError("op must be 'model' (or send no payload)")
+                t_s, wall_s = max(self.plant.t_s, 0.0), self.clock.wall_s()
+                reply = encode(self.plant.model(self.config.rate_hz, t_s, wall_s))
+            except TeleopError as exc:
+                query.reply_err(" ".join(f"plant/model: {exc}".split())[:MAX_REASON])
+            else:
+                query.reply(reply)
 
     # --- stopping --------------------------------------------------------------------------
 
@@ -450,6 +470,7 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
     command at that instant. The clock's t = 0 is plant time 0: start it just before calling.
     """
     plant, clock, cfg = node.plant, node.clock, node.config
+    models = node.transport.queryable(node.keys.plant_model)
     end = math.inf if cfg.duration_s is None else cfg.duration_s
     states = Schedule(cfg.rate_hz)
     states.due(plant.t_s)
@@ -460,6 +481,7 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
         now = min(clock.now_s(), end)
         plant.run_until(now, node.arrivals(inbox, first, now))
         node.serve(queries)
+        node.serve_model(models)
         node.publish_status_if_mode_changed()
         if states.due(plant.t_s):
             node.publish_state(plant.t_s)
@@ -478,10 +500,16 @@ def run_lockstep(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
         LockstepTimeoutError: no subscriber of ``state/raw``, or no batch for a tick, in time.
     """
     clock, timeout_s = node.clock, node.config.lockstep_timeout_s
+    models = node.transport.queryable(node.keys.plant_model)
+
+    def serve() -> None:
+        node.serve(queries)
+        node.serve_model(models)
+
     deadline = clock.now_s() + timeout_s
     # The first state must not be lost: it is the only message that starts the lockstep chain.
     while node.transport.subscriber_count(node.keys.state_raw) == 0:
-        node.serve(queries)
+        serve()
         if clock.now_s() > deadline:
             raise LockstepTimeoutError(
                 f"lockstep: nobody subscribed to {node.keys.state_raw} within {timeout_s:g} s"
@@ -494,7 +522,7 @@ def run_lockstep(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
         inbox,
         clock,
         timeout_s,
-        serve=lambda: node.serve(queries),
+        serve=serve,
         stalled=lambda: LockstepTimeoutError(node.lockstep_stall()),
         started=True,
     )

@@ -41,8 +41,8 @@ ENCODING = "application/msgpack"
 
 MAX_PAYLOAD_BYTES = 262144
 """Longest payload :func:`decode` unpacks (bounds the work a hostile payload costs); every
-message but a LinkControl with long list settings, and a batch, is under 2 KiB (the types'
-``MAX_BYTES``)."""
+message but a LinkControl with long list settings, a batch and a PlantModel (the URDF text) is
+under 2 KiB (the types' ``MAX_BYTES``)."""
 
 MAX_ENTRIES = 32
 """Most entries the top-level map may have (the largest type has 16)."""

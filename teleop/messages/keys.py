@@ -13,6 +13,7 @@ With the default prefix ``teleop/baxter`` (property: key expression, what it car
     plant_status          teleop/baxter/status/plant          PlantStatus
     link_control          teleop/baxter/link/control          queryable; query payload LinkControl
     plant_control         teleop/baxter/plant/control         queryable; query payload PlantControl
+    plant_model           teleop/baxter/plant/model           queryable; replies PlantModel
     plant_alive           teleop/baxter/alive/plant           liveliness token
     link_alive            teleop/baxter/alive/link            liveliness token
     operator_alive        teleop/baxter/alive/operator        liveliness token
@@ -116,6 +117,12 @@ class Keys:
     def plant_control(self) -> str:
         """The plant's queryable; the query payload is a PlantControl."""
         return self._key("plant/control")
+
+    @property
+    def plant_model(self) -> str:
+        """The plant's model queryable: a bare get, or a PlantControl with op "model" as the
+        query payload; the reply is a PlantModel. Changes nothing; every role may ask."""
+        return self._key("plant/model")
 
     @property
     def plant_alive(self) -> str:

@@ -8,13 +8,15 @@ message that exists is valid; :func:`teleop.messages.decode` relies on that.
 
 Values are normalized on construction: integers (``int`` or ``np.integer``, never ``bool``)
 become ``int``, numbers become ``float``, vectors become read-only float64 copies of shape (7,)
-(copy with ``.copy()`` to mutate), and :attr:`LinkControl.settings` becomes a read-only mapping.
+(copy with ``.copy()`` to mutate), :attr:`LinkControl.settings` becomes a read-only mapping, and
+:attr:`PlantModel.gravity_compensation` a ``bool``.
 Messages compare equal when they have the same type and the same field values; they are not
 hashable. The fields and their units are listed in ``teleop/messages/SCHEMA.md``.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import ClassVar, Literal
@@ -30,13 +32,20 @@ MODES: tuple[str, ...] = ("INIT", "ACTIVE", "HOLD", "STOPPED")
 CHANNELS: tuple[str, ...] = ("command", "state")
 FATES: tuple[str, ...] = ("delivered", "dropped", "duplicate")
 LINK_OPS: tuple[str, ...] = ("get", "set")
-PLANT_OPS: tuple[str, ...] = ("rearm", "hold", "status")
+PLANT_OPS: tuple[str, ...] = ("rearm", "hold", "status", "model")
+"""PlantControl ops: the first three on ``plant/control``; ``"model"`` on ``plant/model`` only."""
 
 TAU_SANITY_NM = 1000.0
 """Largest |tau| a TorqueCommand may carry, in [N·m]; a sanity bound, far above Baxter's effort
 limits (50 / 15 N·m), which the plant enforces by clamping."""
 
+MAX_URDF_BYTES = 258048
+"""Longest :attr:`PlantModel.urdf`, in UTF-8 bytes (252 KiB): with the other fields (< 1 KiB) a
+PlantModel stays under the 256-KiB payload cap. Baxter's URDF has 48 581."""
+
 Mode = Literal["INIT", "ACTIVE", "HOLD", "STOPPED"]
+
+_JOINT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")  # a joint name in PlantModel.joints
 
 
 def _put(msg: object, name: str, value: object) -> None:
@@ -241,13 +250,14 @@ class PlantControl(Message):
     """A request to the plant's queryable.
 
     Attributes:
-        op: ``"rearm"`` (leave HOLD), ``"hold"`` (hold the arm now) or ``"status"``.
+        op: On ``plant/control``: ``"rearm"`` (leave HOLD), ``"hold"`` (hold the arm now) or
+            ``"status"``; on ``plant/model``: ``"model"`` (ask for the :class:`PlantModel`).
     """
 
     TYPE: ClassVar[str] = "plant_control"
     MAX_BYTES: ClassVar[int] = 256
 
-    op: Literal["rearm", "hold", "status"]
+    op: Literal["rearm", "hold", "status", "model"]
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -264,7 +274,8 @@ class PlantStatus(Message):
         received: TorqueCommands received.
         applied: TorqueCommands applied.
         stale: Commands discarded as too old.
-        out_of_order: Commands discarded because a newer ``seq`` was already applied.
+        out_of_order: Commands discarded because their ``seq`` is <= that of the last applied
+            one (duplicates, late or reordered copies).
         invalid: Payloads that failed to decode.
         held: Valid commands discarded because the plant was in HOLD (awaiting re-arm).
         future: Commands refused as ahead of the plant: stamped more than ``max_future_s``
@@ -309,6 +320,106 @@ class PlantStatus(Message):
         for name in self.COUNTERS:
             _put(self, name, f.integer(name, getattr(self, name), 0))
         _put(self, "last_applied_seq", f.seq_ref("last_applied_seq", self.last_applied_seq))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PlantModel(Message):
+    """What the plant simulates, for third-party operators: the reply to a ``plant/model`` query.
+
+    Fixed for the plant's run; ``seq`` is always 0 (one description, not a stream) and ``t_s``,
+    ``wall_s`` stamp the reply.
+
+    Attributes:
+        urdf: The full URDF the plant's model is built from, as text; 1 to
+            :data:`MAX_URDF_BYTES` bytes in UTF-8.
+        joints: The 7 controlled joints in vector order, separated by single spaces (one
+            string on the wire); names are identifiers of <= 64 characters, all different.
+            :attr:`joint_names` splits it.
+        damping: Viscous joint damping d, >= 0, shape (7,), in [N·m·s/rad].
+        lower_limit: Lower position limits, shape (7,), in [rad].
+        upper_limit: Upper position limits, each >= the lower one, shape (7,), in [rad].
+        velocity_limit: Velocity limits, > 0, shape (7,), in [rad/s].
+        effort_limit: Effort limits the plant clamps the applied torque to, > 0, (7,), [N·m].
+        q0: The initial pose, held in INIT until the first command, shape (7,), in [rad].
+        physics_rate_hz: Rate of the plant's physics steps, finite, > 0, in [Hz].
+        state_rate_hz: Rate of its JointStates, finite, > 0, in [Hz].
+        gravity_compensation: True if the plant adds G(q) to every applied command while
+            ACTIVE (``teleop plant --gravity-compensation``).
+    """
+
+    TYPE: ClassVar[str] = "plant_model"
+    VECTORS: ClassVar[tuple[str, ...]] = (
+        "damping",
+        "lower_limit",
+        "upper_limit",
+        "velocity_limit",
+        "effort_limit",
+        "q0",
+    )
+    MAX_BYTES: ClassVar[int] = 262144  # the URDF's cap plus 4 KiB for the rest
+
+    urdf: str
+    joints: str
+    damping: np.ndarray
+    lower_limit: np.ndarray
+    upper_limit: np.ndarray
+    velocity_limit: np.ndarray
+    effort_limit: np.ndarray
+    q0: np.ndarray
+    physics_rate_hz: float
+    state_rate_hz: float
+    gravity_compensation: bool
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _put(self, "urdf", _urdf("urdf", self.urdf))
+        _put(self, "joints", _joints("joints", self.joints))
+        for name in self.VECTORS:
+            _put(self, name, f.vector(name, getattr(self, name)))
+        for name, v in (("damping", self.damping), ("velocity_limit", self.velocity_limit),
+                        ("effort_limit", self.effort_limit)):  # fmt: skip
+            if not (v >= 0 if name == "damping" else v > 0).all():
+                raise f.fail(name, v, "must be >= 0" if name == "damping" else "must be > 0")
+        if not (self.lower_limit <= self.upper_limit).all():
+            raise f.fail("upper_limit", self.upper_limit, "must be >= lower_limit")
+        for name in ("physics_rate_hz", "state_rate_hz"):
+            rate = f.real(name, getattr(self, name))
+            if not rate > 0:
+                raise f.fail(name, rate, "must be > 0")
+            _put(self, name, rate)
+        g = self.gravity_compensation
+        if not isinstance(g, bool | np.bool_):
+            raise f.fail("gravity_compensation", g, "must be a bool")
+        _put(self, "gravity_compensation", bool(g))
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The joint names, in vector order."""
+        return tuple(self.joints.split(" "))
+
+
+def _urdf(name: str, value: object) -> str:
+    if not isinstance(value, str):
+        raise f.fail(name, value, "must be a string")
+    try:
+        size = len(value.encode("utf-8"))
+    except UnicodeEncodeError:
+        raise f.fail(name, value, "must be encodable as UTF-8") from None
+    if not 0 < size <= MAX_URDF_BYTES:
+        raise f.fail(name, value, f"must have 1 to {MAX_URDF_BYTES} bytes in UTF-8, not {size}")
+    return value
+
+
+def _joints(name: str, value: object) -> str:
+    if not isinstance(value, str):
+        raise f.fail(name, value, "must be a string")
+    names = value.split(" ")
+    if len(names) != f.NQ or len(set(names)) != f.NQ:
+        raise f.fail(name, value, f"must be {f.NQ} different names separated by single spaces")
+    for joint in names:
+        if _JOINT.fullmatch(joint) is None:
+            raise f.fail(name, value, f"{joint!r} must be an identifier of <= 64 characters")
+    return value
 
 
 MAX_BATCH = 1024
@@ -395,6 +506,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     LinkControl,
     PlantControl,
     PlantStatus,
+    PlantModel,
     CommandBatch,
     StateBatch,
 )

@@ -7,6 +7,16 @@ Holding (INIT and HOLD): τ = G(q_l) + K_p (q_l − q) − K_d q̇, clamped to t
 q_l the latched pose (the initial pose in INIT, the pose at the instant of latching in HOLD),
 evaluated at every physics step. At rest at q_l it is exactly the gravity-holding torque, the
 input history both the plant and the controller assume before t = 0 (docs/numerics.md).
+
+Applied torque in ACTIVE: the last accepted command u, as the gate passed it (already clamped
+to the effort limits; ``clamped`` counts those), held until the next (zero-order hold). With
+gravity compensation (``gravity_compensation=True``, ``teleop plant --gravity-compensation``,
+off by default as in the paper's experiments) it is instead τ = sat(u + G(q)), as Baxter's
+torque mode adds gravity to the commanded torque: G is evaluated at the state at the start of
+every physics step, and the sum is clamped to the effort limits there, at each step (that second
+clamp is not counted). INIT and HOLD holding is the same either way. ``tau_applied`` (and the
+JointState's) is the torque that acts, the sum included. The paper's controller (the built-in
+operator) commands the full torque, G included, so it must not run against a plant that adds G.
 """
 
 from __future__ import annotations
@@ -17,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleop.control.history import BREAKPOINT_TOL_S
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, TeleopError
+from teleop.messages import PlantModel
 from teleop.robot.arm import NQ, ArmModel
 from teleop.sim.dynamics import PlantConfig, PlantDynamics
 from teleop.sim.gate import CommandGate, Fate, GateConfig
@@ -73,6 +84,8 @@ class Plant:
         gate: Gate parameters.
         hold: Holding gains.
         t0_s: Initial plant time, in [s].
+        gravity_compensation: While ACTIVE, apply sat(u + G(q)) instead of the command u
+            (see the module's docstring).
     """
 
     def __init__(
@@ -83,8 +96,13 @@ class Plant:
         gate: GateConfig | None = None,
         hold: HoldConfig | None = None,
         t0_s: float = 0.0,
+        gravity_compensation: bool = False,
     ) -> None:
         self.arm = arm
+        self.gravity_compensation = bool(gravity_compensation)
+        self.q0 = np.array(q0, dtype=float)
+        self.q0.flags.writeable = False
+        self._urdf: str | None = None
         self.dynamics = PlantDynamics(arm, plant or PlantConfig())
         self.gate = CommandGate(gate or GateConfig(), arm.effort_limit_Nm)
         h = hold or HoldConfig()
@@ -117,7 +135,11 @@ class Plant:
         return self.dynamics.saturate(tau)
 
     def _torque_now(self) -> np.ndarray:
-        return self.command_tau if self.gate.mode == "ACTIVE" else self.hold_torque()
+        if self.gate.mode != "ACTIVE":
+            return self.hold_torque()
+        if self.gravity_compensation:
+            return self.dynamics.saturate(self.command_tau + self.arm.gravity(self.x[:NQ]))
+        return self.command_tau
 
     def request_hold(self, reason: str) -> None:
         """Latch HOLD at the current pose (an operator's or a user's request)."""
@@ -127,6 +149,51 @@ class Plant:
     def rearm(self) -> bool:
         """Leave HOLD (to INIT, holding the latched pose until a command); False if not held."""
         return self.gate.rearm()
+
+    # --- the model, for third-party operators ---------------------------------------------
+
+    def urdf_text(self) -> str:
+        """The URDF the arm model was built from, as text (read once, then kept).
+
+        Raises:
+            TeleopError: it cannot be read, or it is not UTF-8 (one line).
+        """
+        if self._urdf is None:
+            path = self.arm.urdf_path
+            try:
+                self._urdf = path.read_bytes().decode("utf-8")
+            except OSError as exc:
+                raise TeleopError(f"cannot read the URDF {path}: {exc.strerror}") from None
+            except UnicodeDecodeError:
+                raise TeleopError(f"the URDF {path} is not UTF-8 text") from None
+        return self._urdf
+
+    def model(self, state_rate_hz: float, t_s: float, wall_s: float) -> PlantModel:
+        """What this plant simulates, stamped ``t_s`` (plant time) and ``wall_s``.
+
+        Args:
+            state_rate_hz: The rate its JointStates go out at (the loop's), in [Hz].
+
+        Raises:
+            TeleopError: the URDF cannot be read, or the model does not validate (one line).
+        """
+        a = self.arm
+        return PlantModel(
+            seq=0,
+            t_s=t_s,
+            wall_s=wall_s,
+            urdf=self.urdf_text(),
+            joints=" ".join(a.joint_names),
+            damping=a.damping_Nms_per_rad,
+            lower_limit=a.lower_limit_rad,
+            upper_limit=a.upper_limit_rad,
+            velocity_limit=a.velocity_limit_rad_s,
+            effort_limit=a.effort_limit_Nm,
+            q0=self.q0,
+            physics_rate_hz=self.dynamics.config.physics_rate_hz,
+            state_rate_hz=state_rate_hz,
+            gravity_compensation=self.gravity_compensation,
+        )
 
     # --- commands and physics --------------------------------------------------------------
 

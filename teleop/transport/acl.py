@@ -10,8 +10,9 @@ keys. docs/security.md explains the design; in short:
 * the subject of a link is the common name of the certificate at its far end (CN = role);
 * every process enforces the same rules on what it *receives* (``ingress``): a role may put
   only on the keys it produces, declare only its own queryables and liveliness token, and only
-  ``admin`` may query ``plant/control`` and ``link/control``; everything under the prefix may be
-  subscribed to by every role (reading is open to an authenticated role);
+  ``admin`` may query ``plant/control`` and ``link/control``; every role may query
+  ``plant/model`` (it changes nothing) and subscribe to everything under the prefix (reading
+  is open to an authenticated role);
 * what a process *sends* (``egress``) is allowed to every role under the prefix: the process
   itself is trusted, and the receiving side judges.
 
@@ -99,7 +100,7 @@ def grants(keys: Keys) -> dict[str, RoleGrants]:
     return {
         "plant": RoleGrants(
             puts=(keys.state_raw, keys.plant_status),
-            queryables=(keys.plant_control,),
+            queryables=(keys.plant_control, keys.plant_model),
             token=keys.plant_alive,
         ),
         "link": RoleGrants(
@@ -145,6 +146,7 @@ def access_control(keys: Keys, roles: Mapping[str, RoleGrants] | None = None) ->
     rules = [
         _rule("send-anything-to-a-role", MESSAGES, "egress", (keys.all,)),
         _rule("anyone-reads", ("declare_subscriber",), "ingress", (keys.all,)),
+        _rule("anyone-asks-the-model", ("query",), "ingress", (keys.plant_model,)),
         _rule(
             "anyone-watches-liveliness",
             ("declare_liveliness_subscriber", "liveliness_query"),
