@@ -43,7 +43,13 @@ class PlantServerConfig:
     loop: PlantLoopConfig = field(default_factory=PlantLoopConfig)
     physics: PlantConfig = field(default_factory=PlantConfig)
     gate: GateConfig = field(default_factory=GateConfig)
-    initial_pose_rad: tuple[float, ...] = field(default_factory=default_pose)
+    initial_pose_rad: tuple[float, ...] = flag(
+        default_factory=default_pose,
+        name="--initial-pose",
+        metavar="Q0,...,Q6",
+        help="initial pose: 7 comma-separated joint angles s0..w2 [rad], within the joint limits",
+        show_default="the first waypoint of the default pick-and-place",
+    )
     gravity_compensation: bool = flag(
         False,
         help="while ACTIVE, add G(q) to the command at every physics step and clamp the sum to "

@@ -28,13 +28,10 @@ from teleop.transport.zenoh_io import (
     NoAnswerError,
     RejectedError,
     ZenohConfig,
-    add_zenoh_flags,
+    add_query_flags,
     control_query,
     zenoh_config_from_args,
 )
-
-DEFAULT_TIMEOUT_S = 2.0
-"""How long a control client waits for a plant's reply by default, in [s]."""
 
 ACTION_HELP = {
     "hold": "latch HOLD now: the plant holds the pose of this instant until a rearm",
@@ -82,15 +79,7 @@ def register_actions(parser: argparse.ArgumentParser) -> None:
                 metavar="FILE",
                 help="also write the plant's URDF text to FILE, byte for byte (checked at start)",
             )
-        a.add_argument(
-            "--timeout",
-            type=float,
-            default=DEFAULT_TIMEOUT_S,
-            metavar="S",
-            help=f"wait this long for a plant, in [s] (default: {DEFAULT_TIMEOUT_S:g})",
-        )
-        # Zenoh flags given before the action (teleop plant --connect X status) must survive.
-        add_zenoh_flags(a, defaults=False)
+        add_query_flags(a, "a plant")
         a.set_defaults(func=run_model if op == "model" else run_action)
 
 

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from plant_server.config import PEERS, PlantServerConfig, default_pose
+from plant_server.config import PEERS, PlantServerConfig
 from plant_server.control import register_actions
 from teleop.clock import ClockMode, WallClock
 from teleop.errors import ConfigError
@@ -32,7 +32,7 @@ from teleop.loop.plant import (
 )
 from teleop.messages import Keys
 from teleop.robot.arm import ArmModel
-from teleop.settings.flags import add_flags, build
+from teleop.settings.flags import add_flags, build, flag_text
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.settings.outputs import check_writable
 from teleop.sim.plant import Plant
@@ -73,63 +73,34 @@ ACTIONS_TEXT = (
 def add_plant_flags(p: argparse.ArgumentParser) -> None:
     """The plant server's flags (the Zenoh flags are added separately)."""
     add_flags(p, PlantServerConfig)
-    pose = p.add_mutually_exclusive_group()
-    pose.add_argument(
-        "--initial-pose",
-        metavar="Q0,...,Q6",
-        help="initial pose: 7 comma-separated joint angles s0..w2 [rad], within the joint limits "
-        "(default: the first waypoint of the default pick-and-place)",
-    )
-    pose.add_argument(
-        "--waypoints",
-        type=Path,
-        metavar="FILE",
-        help="start at waypoint 0 of this TOML/JSON waypoint file (as teleop experiment)",
-    )
+    p.add_argument("--waypoints", type=Path, metavar="FILE",
+                   help="start at waypoint 0 of this TOML/JSON waypoint file (as teleop "
+                   "experiment); instead of --initial-pose")  # fmt: skip
 
 
 def config_from_args(args: argparse.Namespace, arm: ArmModel) -> PlantServerConfig:
-    """The PlantServerConfig the flags describe.
+    """The PlantServerConfig the flags describe; ConfigError naming the flag that holds a bad
+    value (a pose outside the joint limits, an unwritable report folder included),
+    TrajectoryError if the waypoint file does not load."""
+    from teleop.experiment.waypoints import load_waypoints
 
-    Raises:
-        ConfigError: naming the flag that holds a bad value (an initial pose outside the joint
-            limits, an unwritable report folder included).
-        TrajectoryError: the waypoint file does not load.
-    """
-    config = build(
-        PlantServerConfig, args, replace(PlantServerConfig(), initial_pose_rad=_pose(args, arm))
-    )
+    config = build(PlantServerConfig, args)
+    flag, text = "--initial-pose", flag_text(config.initial_pose_rad)
+    if args.waypoints is not None:
+        if "--initial-pose" in vars(args):
+            raise ConfigError("--waypoints", str(args.waypoints), "conflicts with --initial-pose")
+        flag, text = "--waypoints", str(args.waypoints)
+        q0 = tuple(float(v) for v in load_waypoints(args.waypoints).waypoints_rad[0])
+        config = replace(config, initial_pose_rad=q0)
+    lo, hi, names = arm.lower_limit_rad, arm.upper_limit_rad, arm.joint_names
+    for i, v in enumerate(config.initial_pose_rad):
+        if not (lo[i] <= v <= hi[i]):  # also rejects NaN
+            raise ConfigError(flag, text, f"joint {names[i]}={v:g} is outside its limits "
+                              f"[{lo[i]:.4f}, {hi[i]:.4f}] rad")  # fmt: skip
     stamp = "t_s" if config.loop.clock is ClockMode.LOCKSTEP else "wall_s"
     config = replace(config, gate=replace(config.gate, stamp=stamp))
     check_writable(config.report_path, "--report")
     return config
-
-
-def _pose(args: argparse.Namespace, arm: ArmModel) -> tuple[float, ...]:
-    from teleop.experiment.waypoints import load_waypoints
-
-    if args.initial_pose is not None:
-        flag, text = "--initial-pose", args.initial_pose
-        try:
-            q = [float(v) for v in text.split(",")]
-        except ValueError:
-            raise ConfigError(flag, text, "must be 7 comma-separated numbers [rad]") from None
-        if len(q) != arm.nq:
-            raise ConfigError(flag, text, f"must be {arm.nq} comma-separated numbers, not {len(q)}")
-    elif args.waypoints is not None:
-        flag, q = "--waypoints", list(load_waypoints(args.waypoints).waypoints_rad[0])
-    else:
-        return default_pose()
-    lo, hi = arm.lower_limit_rad, arm.upper_limit_rad
-    for i, v in enumerate(q):
-        if not (lo[i] <= v <= hi[i]):  # also rejects NaN
-            raise ConfigError(
-                flag,
-                args.initial_pose or str(args.waypoints),
-                f"joint {arm.joint_names[i]}={v:g} is outside its limits "
-                f"[{lo[i]:.4f}, {hi[i]:.4f}] rad",
-            )
-    return tuple(float(v) for v in q)
 
 
 def serve(session, keys: Keys, arm: ArmModel, config: PlantServerConfig) -> dict[str, object]:

@@ -31,6 +31,7 @@ from teleop.transport.zenoh_io import (
     UnreadableReplyError,
     ZenohConfig,
     ZenohTransport,
+    add_query_flags,
     add_zenoh_flags,
     control_query,
     open_session,
@@ -100,7 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="print the running link's settings as JSON",
         description="Query link/control and print the settings in force as JSON. " + EXIT_HELP,
     )
-    _client_flags(g)
+    add_query_flags(g, "a link")
     g.set_defaults(func=run_get)
     s = actions.add_parser(
         "set",
@@ -111,17 +112,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=KEYS_HELP + " Example: teleop link set ramp_to_s=0.3 ramp_duration_s=5",
     )
     s.add_argument("assignments", nargs="+", metavar="KEY=VALUE", help="settings to change")
-    _client_flags(s)
+    add_query_flags(s, "a link")
     s.set_defaults(func=run_set)
-
-
-def _client_flags(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--timeout", type=float, default=2.0, metavar="S", help="wait this long for a link (2)"
-    )
-    # A zenoh flag given before the action (teleop link --connect X set ...) must survive:
-    # argparse copies every default of the action's parser over the values parsed before it.
-    add_zenoh_flags(parser, defaults=False)
 
 
 # -- the process -----------------------------------------------------------------------------------

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import fields, replace
 
 import zenoh
 
@@ -19,7 +18,7 @@ from teleop.errors import ConfigError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
 from teleop.messages import Keys
-from teleop.settings.flags import add_flags, build
+from teleop.settings.flags import add_flags, given, with_values
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.settings.outputs import check_writable
 from teleop.transport.signals import install_termination_handlers, run_to_stop
@@ -56,10 +55,9 @@ def config_from_args(args: argparse.Namespace) -> OperatorProcessConfig:
     scenarios = scenarios_from_args(args)
     if len(scenarios) != 1:
         raise ConfigError("preset", args.preset, "the operator runs one scenario at a time")
-    own = [f.name for f in fields(OperatorProcessConfig) if f.name != "scenario"]
-    base = OperatorProcessConfig(scenario=scenarios[0])
-    built = build(OperatorProcessConfig, args, base)
-    return replace(base, **{name: getattr(built, name) for name in own})
+    given_here = given(OperatorProcessConfig, args).items()
+    own = {path: v for path, v in given_here if not path.startswith("scenario.")}
+    return with_values(OperatorProcessConfig, OperatorProcessConfig(scenario=scenarios[0]), own)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

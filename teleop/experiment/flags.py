@@ -1,9 +1,7 @@
-"""The scenario's flags, shared by ``teleop experiment``, ``teleop demo`` and ``teleop operator``.
-
-Every flag but four comes from the config dataclasses (:mod:`teleop.settings.flags`): their
-defaults and help are written once, in the dataclass. The four are the preset, ``--delay``
-(shorthand for ``--link-set delay_s=D``), ``--link-set`` and ``--state-link-set`` (the link's
-KEY=VALUE settings of :mod:`teleop.settings.link`, for the command and the state path).
+"""The scenario's flags, shared by ``teleop experiment``, ``teleop demo`` and ``teleop operator``:
+Scenario's fields (:mod:`teleop.settings.flags`), the preset, ``--delay`` (shorthand for
+``--link-set delay_s=D``), and ``--link-set`` / ``--state-link-set`` (the link's KEY=VALUE
+settings, :mod:`teleop.settings.link`, for the command and the state path).
 """
 
 from __future__ import annotations
@@ -36,8 +34,9 @@ def add_scenario_flags(p: argparse.ArgumentParser, positional: bool = True) -> N
     p.add_argument(
         "--delay",
         type=float,
-        help="true constant delay D of the command path [s] (default 0.9); a profile given with "
-        "--link-set replaces it",
+        help="true constant delay D of the command path [s] (default: "
+        f"{flag_text(settings_of(Scenario().link)['delay_s'])}); a profile given with --link-set "
+        "replaces it",
     )
     p.add_argument("--link-set", action="append", default=[], metavar="KEY=VALUE",
                    help=SET_HELP.format(path="command-path"))  # fmt: skip

@@ -213,6 +213,19 @@ def add_zenoh_flags(
                    "actions such as `teleop link set`)")  # fmt: skip
 
 
+#: How long a control client waits for its server's reply by default, in [s].
+QUERY_TIMEOUT_S = 2.0
+
+
+def add_query_flags(parser: argparse.ArgumentParser, server: str) -> None:
+    """A control client's flags (``teleop plant status``, ``teleop link set``, ...): ``--timeout``
+    and the Zenoh flags, without defaults so that those given before the action survive
+    (argparse copies every default of the action's parser over the values parsed before it)."""
+    help = f"wait this long for {server} [s] (default: {QUERY_TIMEOUT_S:g})"
+    parser.add_argument("--timeout", type=float, default=QUERY_TIMEOUT_S, metavar="S", help=help)
+    add_zenoh_flags(parser, defaults=False)
+
+
 def _split_env(name: str) -> tuple[str, ...]:
     value = os.environ.get(name, "")
     return tuple(x.strip() for x in value.split(",") if x.strip())
