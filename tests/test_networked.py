@@ -17,18 +17,12 @@ import time
 
 import numpy as np
 import pytest
-import zenoh
 from ports import free_block
 from procs import Procs, wait_until
+from testbed import TRIO_PORTS, Watcher, ep, start_trio
 
 from teleop.messages import (
-    ControllerTelemetry,
-    JointState,
     Keys,
-    PlantControl,
-    PlantStatus,
-    decode,
-    encode,
 )
 from teleop.trace import RunTrace
 from teleop.transport.zenoh_io import ZenohConfig, open_session
@@ -36,12 +30,7 @@ from teleop.transport.zenoh_io import ZenohConfig, open_session
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 KEYS = Keys()
 DEMO_PORTS = 4  # teleop demo --base-port B listens on B..B+3
-TRIO_PORTS = 10  # start_trio: B..B+2 for the processes, B+3 for a restarted operator, B+9 watcher
 WAIT_S = 60.0  # generous deadline for events on a loaded machine; waits end as soon as they occur
-
-
-def ep(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
 
 
 def demo(tmp_path, *args: str) -> subprocess.CompletedProcess:
@@ -126,46 +115,6 @@ def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     assert has_blueprint(rrd)
     _, d_hat = scalar_series(rrd, "/delay/estimate")
     assert abs(float(np.ravel(d_hat)[-1]) - m["delay_final_s"]) < 0.02
-
-
-class Watcher:
-    """A test client: records the operator's telemetry and the plant's states."""
-
-    def __init__(self, session: zenoh.Session) -> None:
-        self.telemetry: list[ControllerTelemetry] = []
-        self.states: list[JointState] = []
-        self._subs = [
-            session.declare_subscriber(KEYS.controller_telemetry, self._on_tel),
-            session.declare_subscriber(KEYS.state_raw, self._on_state),
-        ]
-        self.session = session
-
-    def _on_tel(self, s):
-        self.telemetry.append(decode(s.payload.to_bytes(), expected=ControllerTelemetry))
-
-    def _on_state(self, s):
-        self.states.append(decode(s.payload.to_bytes(), expected=JointState))
-
-    def plant(self, op: str) -> PlantStatus:
-        req = encode(PlantControl(seq=0, t_s=0.0, wall_s=time.time(), op=op))
-        for reply in self.session.get(KEYS.plant_control, payload=req, timeout=2.0):
-            if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), expected=PlantStatus)
-        raise AssertionError("no plant reply")
-
-
-def start_trio(procs: Procs, port: int, delay: float, operator_args: list[str],
-               plant_args: list[str] = ()):  # fmt: skip
-    """Plant, link and operator in a full mesh; each also connects to the watcher (port + 9)."""
-    watcher = ("--connect", ep(port + 9))
-    plant = procs.start("plant", "--listen", ep(port), "--max-gap", "0.2", *plant_args,
-                        *watcher, name="plant")  # fmt: skip
-    link = procs.start("link", "--listen", ep(port + 1), "--connect", ep(port),
-                       "--set", f"delay_s={delay}", *watcher, name="link")  # fmt: skip
-    operator = procs.start("operator", *operator_args, "--listen", ep(port + 2), "--connect",
-                           ep(port), "--connect", ep(port + 1), *watcher,
-                           name="operator")  # fmt: skip
-    return plant, link, operator
 
 
 def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
