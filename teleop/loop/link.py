@@ -55,6 +55,7 @@ from teleop.settings.flags import flag
 from teleop.settings.link import apply_settings, settings_of, wire_settings
 from teleop.stats import summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport
+from teleop.transport.signals import shielded
 
 COMMAND = "command"
 STATE = "state"
@@ -474,12 +475,13 @@ def run_realtime(node: LinkNode, inbox: Inbox, queries: Queries) -> None:
         nxt = node.next_release_s()
         wait_s = IDLE_WAIT_S if nxt is None else min(IDLE_WAIT_S, nxt - clock.now_s() - SPIN_S)
         sample = inbox.get(wait_s) if wait_s > 0 else inbox.get_nowait()
-        _release_if_due(node)
-        if sample is not None:
-            channel = COMMAND if sample.key == node.keys.command_raw else STATE
-            node.receive(channel, sample.payload, sample.t_recv_s)
+        with shielded():  # a sample taken is counted and queued before a stop takes effect
             _release_if_due(node)
-        node.serve(queries)
+            if sample is not None:
+                channel = COMMAND if sample.key == node.keys.command_raw else STATE
+                node.receive(channel, sample.payload, sample.t_recv_s)
+                _release_if_due(node)
+            node.serve(queries)
 
 
 def _release_if_due(node: LinkNode) -> None:

@@ -43,6 +43,7 @@ from teleop.robot.arm import NQ
 from teleop.settings.flags import flag
 from teleop.sim.plant import Arrival, Plant
 from teleop.transport.base import Inbox, Queries, Sample, Transport
+from teleop.transport.signals import shielded
 
 #: Tolerance when comparing plant times on a grid, in [s] (as BREAKPOINT_TOL_S in the plant).
 TIME_TOL_S = 1e-9
@@ -478,17 +479,18 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
     while plant.t_s < end - TIME_TOL_S and not node.done:
         due = min(states.next_s, node.statuses.next_s, end)
         first = inbox.get(max(due - clock.now_s(), 0.0))
-        now = min(clock.now_s(), end)
-        plant.run_until(now, node.arrivals(inbox, first, now))
-        node.serve(queries)
-        node.serve_model(models)
-        node.publish_status_if_mode_changed()
-        if states.due(plant.t_s):
-            node.publish_state(plant.t_s)
-        if node.statuses.due(plant.t_s):
-            node.publish_status()
-        if now >= due - TIME_TOL_S:  # something was due: how late, after all this work?
-            node.note_lag(clock.now_s() - due)
+        with shielded():  # every command taken meets the gate before a stop takes effect
+            now = min(clock.now_s(), end)
+            plant.run_until(now, node.arrivals(inbox, first, now))
+            node.serve(queries)
+            node.serve_model(models)
+            node.publish_status_if_mode_changed()
+            if states.due(plant.t_s):
+                node.publish_state(plant.t_s)
+            if node.statuses.due(plant.t_s):
+                node.publish_status()
+            if now >= due - TIME_TOL_S:  # something was due: how late, after all this work?
+                node.note_lag(clock.now_s() - due)
     if node.end_reason is None:
         node.end_reason = "duration"
 
