@@ -71,8 +71,11 @@ class ControlOutput:
 class Controller(Protocol):
     """The operator-side controller as the loop sees it. No I/O and no clock: time is an argument.
 
-    A class is built once per run, at the first measured state, as
-    ``cls(arm, trajectory, config, initial_u)``:
+    A class is built at the first measured state, and again at each re-entry after a re-arm
+    (:mod:`teleop.loop.operator`: then ``trajectory`` is a
+    :class:`~teleop.control.reentry.ReentryReference`, which offers ``derivative``, ``sample``
+    and ``duration_s`` only, ``config.initial_estimate_s`` the frozen D̂ and ``initial_u`` the
+    gravity-holding torque at the held pose), as ``cls(arm, trajectory, config, initial_u)``:
 
     - ``arm``: the :class:`~teleop.robot.arm.ArmModel` (the plant's own model: exact);
     - ``trajectory``: the reference :class:`~teleop.trajectory.JointTrajectory`, its lead-in

@@ -32,6 +32,9 @@ from teleop.transport.base import Sample
 from teleop.transport.memory import MemoryBus
 
 Progress = Callable[[float], None]
+#: Called with the plant's node after each of its ticks (its next state already out), where the
+#: plant's lockstep loop serves ``plant/control`` requests: e.g. to hold or re-arm it.
+BetweenTicks = Callable[[PlantNode], None]
 
 #: How often (in plant ticks) the progress callback is called.
 PROGRESS_EVERY = 50
@@ -65,6 +68,9 @@ def run(
     trajectory: JointTrajectory,
     progress: Progress | None = None,
     stopwatch: Callable[[], float] = time.perf_counter,
+    *,
+    between_ticks: BetweenTicks | None = None,
+    reenter: bool = True,
 ) -> RunResult:
     """Run one scenario to its end.
 
@@ -75,6 +81,10 @@ def run(
             its lead-in is set to D̂0 here (§VII).
         progress: Called with the completed fraction in [0, 1] now and then.
         stopwatch: Measures the wall time and the per-tick compute time, in [s].
+        between_ticks: Called after each plant tick, as the plant's process would serve a
+            ``plant/control`` request there (tests: hold and re-arm at chosen ticks).
+        reenter: The operator's ``OperatorLoopConfig.reenter`` (False: no re-entry after a
+            re-arm, for comparison).
     """
     ctrl = scenario.controller
     traj = trajectory.with_lead_in(ctrl.initial_estimate_s)
@@ -105,7 +115,7 @@ def run(
     operator = OperatorNode(
         arm,
         traj,
-        OperatorLoopConfig(controller=ctrl, duration_s=duration_s, clock=lockstep),
+        OperatorLoopConfig(controller=ctrl, duration_s=duration_s, clock=lockstep, reenter=reenter),
         keys,
         bus,
         clock,
@@ -116,6 +126,8 @@ def run(
     def on_plant(sample: Sample) -> None:
         plant.on_sample(sample)
         clock.advance_to(plant.plant.t_s)
+        if between_ticks is not None:
+            between_ticks(plant)
         if progress is not None and plant.tick % PROGRESS_EVERY == 0:
             progress(min(plant.tick / n_ticks, 1.0))
 

@@ -21,14 +21,38 @@ A PlantStatus with mode STOPPED ends the run. The stopwatch measuring compute ti
 like the clock.
 
 While the plant holds (HOLD: its mode as the newest, by plant time, of the states and
-PlantStatus messages received says), the built-in controller does not adapt
-(``compute(..., adapt=False)``): D̂ stays where it was when the plant began to hold, and the
-first adaptive step after the re-arm spans one period, not the whole hold. Such a tick is
-counted in ``hold_ticks``. In realtime it sends no command (the gate would only count it
-``held``) and records no trace row; its ControllerTelemetry shows D̂ and a zero ``tau_cmd``
-(a user's class is not called, and its D̂ shows as last published). In
-lockstep the protocol needs one command per tick (:mod:`teleop.loop.lockstep`, step 3), so the
-tick is answered as usual, with D̂ frozen, and the gate counts the command held.
+PlantStatus messages received says; at equal plant times a PlantStatus wins, the plant publishing
+it after the state of that instant), the controller is not called: D̂ stays where it was when the
+plant began to hold. Such a tick is counted in ``hold_ticks``. In realtime it sends no command
+(the gate would only count it ``held``) and records no trace row; its ControllerTelemetry shows
+D̂ as last published and a zero ``tau_cmd``. In lockstep the protocol needs one command per tick
+(:mod:`teleop.loop.lockstep`, step 3): the tick is answered with the gravity-holding torque at the
+measured pose, G(q), which the gate counts ``held``; the ones still in flight when the plant is
+re-armed reach the arm and ask it to stay where it is, as the re-entry assumes.
+
+Re-entry: on the first tick on which the plant no longer holds after the operator saw it hold
+(HOLD → INIT or ACTIVE), the controller restarts from the arm's current state the way a run
+starts: a new instance of its class (the built-in one or the user's), with D̂0 = the frozen D̂
+(clamped into [D_min, D_max]) and the input in force before its first command = G(q_h), the
+torque the plant holds q_h with in INIT (q_h the measured pose). It tracks a re-entry reference
+(:mod:`teleop.control.reentry`): q_h for a lead-in of the frozen D̂ (so that its first commands,
+which reach the arm D̂ later, find it where the prediction says), then a C5 blend onto the run's
+reference, long enough that the blend's own speed stays under a quarter of each joint's URDF
+velocity limit and never shorter than ``go_to_start_s``; then the reference itself. The tick
+time runs on (no time shift): the part of the reference missed meanwhile is not replayed. The
+trace's and the telemetry's ``q_ref`` is the reference tracked (the re-entry one while it lasts).
+``reentries`` counts the re-entries and ``reentry_times_s`` lists their tick times. A plant
+restarted under a running operator (its states start again at ``seq`` 0, in INIT:
+:func:`plant_restarted`) is followed the same way: its states are taken, ``plant_restarts``
+counts it, and the operator re-enters from the new plant's pose. A plant
+that holds before the operator's first command tick is not a re-entry: the run then starts
+when it is re-armed, as usual. Lockstep and realtime run the same code, so the in-process run
+and a lockstep demo still agree bit for bit. ``OperatorLoopConfig(reenter=False)`` resumes the
+old controller on the reference where it is instead (for comparison: its first commands after
+a re-arm were computed for an arm that has not moved, or were in flight during the hold); the
+built-in controller then keeps running through the hold without adapting
+(``compute(..., adapt=False)``: in realtime to keep its state history, in lockstep answering
+each tick as usual).
 """
 
 from __future__ import annotations
@@ -36,7 +60,7 @@ from __future__ import annotations
 import inspect
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +73,7 @@ from teleop.control.controller import (
     gravity_hold,
 )
 from teleop.control.interface import Controller, ControlOutput, check_output
+from teleop.control.reentry import ReentryReference, reentry_reference
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.loop.lockstep import serve_lockstep, tick_count
 from teleop.loop.recorder import TraceRecorder
@@ -66,6 +91,7 @@ from teleop.robot.arm import NQ, ArmModel
 from teleop.stats import summary
 from teleop.trajectory import JointTrajectory
 from teleop.transport.base import Inbox, Sample, Transport
+from teleop.transport.signals import shielded
 
 START_TOLERANCE_RAD = 0.01
 """Realtime: a first pose farther than this from the reference's start gets a move to it."""
@@ -84,6 +110,10 @@ class OperatorLoopConfig:
         state_timeout_s: Realtime: exit with an error if no state arrives for this long, in [s].
         go_to_start_s: Realtime: if the first measured pose is more than 0.01 rad from the
             reference's start, a C5 segment of this length is prepended to get there, in [s].
+            Also the shortest blend of a re-entry.
+        reenter: After a re-arm, restart the controller from the arm's current state on a
+            re-entry reference (the module's text); False: resume the old controller on the
+            reference where it is (the behaviour before re-entries, kept for comparison).
     """
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -91,9 +121,12 @@ class OperatorLoopConfig:
     clock: ClockMode = ClockMode.REALTIME
     state_timeout_s: float = 10.0
     go_to_start_s: float = 3.0
+    reenter: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clock", ClockMode(self.clock))
+        if not isinstance(self.reenter, bool):
+            raise ConfigError("reenter", self.reenter, "must be True or False")
         if self.duration_s is not None and not (
             np.isfinite(self.duration_s) and self.duration_s > 0
         ):
@@ -110,6 +143,7 @@ class OperatorStats:
 
     ``hold_ticks``: ticks while the plant held, D̂ frozen; in realtime skipped (nothing sent, not
     in ``ticks``), in lockstep answered (in ``ticks``; see the module's text).
+    ``reentry_times_s``: the tick time of each re-entry after a re-arm.
     """
 
     ticks: int = 0
@@ -118,6 +152,8 @@ class OperatorStats:
     out_of_order_states: int = 0
     deadline_misses: int = 0
     hold_ticks: int = 0
+    plant_restarts: int = 0
+    reentry_times_s: list[float] = field(default_factory=list)
     compute_times_s: list[float] = field(default_factory=list)
 
     def summary(self) -> dict[str, object]:
@@ -130,6 +166,9 @@ class OperatorStats:
             "out_of_order_states": self.out_of_order_states,
             "deadline_misses": self.deadline_misses,
             "hold_ticks": self.hold_ticks,
+            "plant_restarts": self.plant_restarts,
+            "reentries": len(self.reentry_times_s),
+            "reentry_times_s": list(self.reentry_times_s),
             "compute_time_p50_ms": cpu["median"],
             "compute_time_p99_ms": cpu["p99"],
             "compute_time_max_ms": cpu["max"],
@@ -181,10 +220,13 @@ class OperatorNode:
         self.stats = OperatorStats()
         self.recorder = TraceRecorder()
         self.controller: Controller | None = None
+        self.reference: JointTrajectory | ReentryReference = trajectory  # the one tracked
         self.state: JointState | None = None
         self.end_reason: str | None = None
         self.plant_mode: str | None = None
         self._mode_t_s = -np.inf  # plant time of the message plant_mode comes from
+        self._mode_from_status = False  # whether that message was a PlantStatus
+        self._hold_seen = False  # a HOLD noted since the controller last (re)started
         self.duration_s = self._duration_s()
         self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
         self._seq = 0  # of the next command
@@ -196,10 +238,19 @@ class OperatorNode:
         """True while the newest plant mode received (state or PlantStatus) is HOLD."""
         return self.plant_mode == "HOLD"
 
-    def note_mode(self, t_s: float, mode: str) -> None:
-        """Take the plant's ``mode`` at plant time ``t_s`` unless a later one is known."""
-        if t_s >= self._mode_t_s:
-            self.plant_mode, self._mode_t_s = mode, t_s
+    def note_mode(self, t_s: float, mode: str, *, from_status: bool = False) -> None:
+        """Take the plant's ``mode`` at plant time ``t_s`` unless a later one is known.
+
+        At an equal plant time a state does not override a PlantStatus: the plant publishes a
+        status after the state of the same instant (in lockstep a hold or re-arm served between
+        ticks follows the state of the next tick), never before it with another mode.
+        """
+        if t_s > self._mode_t_s or (
+            t_s == self._mode_t_s and (from_status or not self._mode_from_status)
+        ):
+            self.plant_mode, self._mode_t_s, self._mode_from_status = mode, t_s, from_status
+            if mode == "HOLD":
+                self._hold_seen = True
 
     @property
     def done(self) -> bool:
@@ -213,6 +264,8 @@ class OperatorNode:
         """Realtime: prepend a move from the pose held to the reference's start, if needed."""
         assert self.state is not None
         self.trajectory = with_go_to_start(self.trajectory, self.state.q, self.config.go_to_start_s)
+        if self.controller is None:
+            self.reference = self.trajectory
         self.duration_s = self._duration_s()
 
     # -- states ----------------------------------------------------------------------------------
@@ -225,8 +278,14 @@ class OperatorNode:
             self.stats.invalid_states += 1
             return False
         if self.state is not None and state.seq <= self.state.seq:
-            self.stats.out_of_order_states += 1
-            return False
+            if not plant_restarted(self.state, state):
+                self.stats.out_of_order_states += 1
+                return False
+            # A new plant: its clock and seq start again, it holds its pose in INIT. Forget the
+            # old one's mode and re-enter from the new pose as after a re-arm.
+            self.stats.plant_restarts += 1
+            self._mode_t_s, self._mode_from_status = -np.inf, False
+            self._hold_seen = True
         self.state = state
         self.note_mode(state.t_s, state.mode)
         return True
@@ -252,7 +311,7 @@ class OperatorNode:
             status = decode(payload, expected=PlantStatus)
         except DecodeError:
             return
-        self.note_mode(status.t_s, status.mode)
+        self.note_mode(status.t_s, status.mode, from_status=True)
         if status.mode == "STOPPED":
             self.end_reason = f"the plant stopped ({status.hold_reason})"
 
@@ -268,21 +327,38 @@ class OperatorNode:
         """
         state = self.state
         assert state is not None
-        holds = self.plant_holds
+        holds, reenter = self.plant_holds, self.config.reenter
         if holds:
             self.stats.hold_ticks += 1
             if self.config.clock is ClockMode.REALTIME:
                 self._skip_hold_tick(t_s, state)
                 return
+            if reenter:  # lockstep: answer with the torque that holds the measured pose
+                c0 = self.stopwatch()
+                tau = np.clip(gravity_hold(self.arm, state.q), -self.arm.effort_limit_Nm,
+                              self.arm.effort_limit_Nm)  # fmt: skip
+                x = np.concatenate((state.q, state.qd))
+                out = ControlOutput(tau, tau, self._delay_estimate_s, 0.0, x)
+                self._send(t_s, state, out, self.stopwatch() - c0, sent_at_s)
+                return
+        elif reenter and self._hold_seen:
+            self._reenter(t_s, state)
         cfg = self.config.controller
         if self.controller is None:
             cls = controller_class(cfg)
-            self.controller = cls(self.arm, self.trajectory, cfg, gravity_hold(self.arm, state.q))
+            self.controller = cls(self.arm, self.reference, cfg, gravity_hold(self.arm, state.q))
+            self._hold_seen = False
         x = np.concatenate((state.q, state.qd))
         c0 = self.stopwatch()
         out = self._compute(t_s, x, adapt=not holds)
         cpu = self.stopwatch() - c0
         check_output(out, cfg.label)
+        sent_at = self._send(t_s, state, out, cpu, sent_at_s)
+        self.controller.commit(sent_at, out.tau_sent)
+
+    def _send(self, t_s: float, state: JointState, out: ControlOutput, cpu: float,
+              sent_at_s: Callable[[], float] | float) -> float:  # fmt: skip
+        """Publish the tick's command and telemetry, record its row; returns the send time."""
         sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
         wall_s = self.clock.wall_s()
         seq = self._seq
@@ -291,11 +367,10 @@ class OperatorNode:
             encode(TorqueCommand(seq=seq, t_s=sent_at, wall_s=wall_s, tau=out.tau_sent,
                                  state_seq=state.seq)),
         )  # fmt: skip
-        self.controller.commit(sent_at, out.tau_sent)
         stats = self.stats
-        if cpu > cfg.period_s:
+        if cpu > self.config.controller.period_s:
             stats.deadline_misses += 1
-        q_ref = self.trajectory.derivative(t_s, 0)
+        q_ref = self.reference.derivative(t_s, 0)
         tau_cmd = np.nan_to_num(out.tau_cmd, nan=0.0, posinf=0.0, neginf=0.0)
         self._telemetry(t_s, wall_s, out.delay_estimate_s, out.prediction_error, cpu, q_ref,
                         tau_cmd, state.seq)  # fmt: skip
@@ -303,6 +378,28 @@ class OperatorNode:
         stats.compute_times_s.append(cpu)
         stats.ticks += 1
         self._seq += 1
+        return sent_at
+
+    def _reenter(self, t_s: float, state: JointState) -> None:
+        """The plant left HOLD: a new controller from the measured pose, on a re-entry reference
+        (the module's text). Before any controller ran, the run simply starts here."""
+        self._hold_seen = False
+        if self.controller is None:
+            return
+        cfg = self.config.controller
+        est = cfg.estimator
+        d_hat = float(getattr(self.controller, "delay_estimate_s", self._delay_estimate_s))
+        if not np.isfinite(d_hat):
+            d_hat = float(cfg.initial_estimate_s)
+        d_hat = min(max(d_hat, est.d_min_s), est.d_max_s)
+        q_h = np.array(state.q, dtype=float)
+        self.reference = reentry_reference(self.trajectory, q_h, t_s, d_hat,
+                                           self.arm.velocity_limit_rad_s,
+                                           self.config.go_to_start_s)  # fmt: skip
+        restart = replace(cfg, initial_estimate_s=d_hat)
+        cls = controller_class(restart)
+        self.controller = cls(self.arm, self.reference, restart, gravity_hold(self.arm, q_h))
+        self.stats.reentry_times_s.append(float(t_s))
 
     def _compute(self, t_s: float, x: np.ndarray, adapt: bool) -> ControlOutput:
         """The controller's output; ``adapt=False`` reaches a controller that takes it."""
@@ -335,11 +432,12 @@ class OperatorNode:
         commanded), so that a viewer sees the operator waiting; no trace row."""
         c0 = self.stopwatch()
         d_hat = self._delay_estimate_s
-        if self.controller is not None and _takes_adapt(self.controller):
+        ctrl = self.controller
+        if not self.config.reenter and ctrl is not None and _takes_adapt(ctrl):
             out = self._compute(t_s, np.concatenate((state.q, state.qd)), adapt=False)
             d_hat = out.delay_estimate_s
         cpu = self.stopwatch() - c0
-        q_ref = self.trajectory.derivative(t_s, 0)
+        q_ref = self.reference.derivative(t_s, 0)
         self._telemetry(t_s, self.clock.wall_s(), d_hat, 0.0, cpu, q_ref, np.zeros(NQ), state.seq)
 
     def report(self) -> dict[str, object]:
@@ -355,6 +453,14 @@ class OperatorNode:
         """Write the ticks so far as ``timeseries.csv`` (``delay_true_s`` NaN: see the recorder)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         self.recorder.trace().write_csv(path)
+
+
+def plant_restarted(held: JointState, new: JointState) -> bool:
+    """Whether ``new``, not newer than ``held`` by ``seq``, comes from a plant started anew: it
+    is in INIT with no command applied yet and earlier on the plant clock. (A late state of the
+    same plant is either later on its clock or has applied commands; only the plant may publish
+    states under ``--secure``.)"""
+    return new.mode == "INIT" and new.last_cmd_seq < 0 and new.t_s < held.t_s
 
 
 def _takes_adapt(controller: Controller) -> bool:
@@ -395,7 +501,8 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
         if t > node.duration_s:
             node.end_reason = "duration"
             break
-        node.tick(t, sent_at_s=lambda t=t, o=origin_s: max(clock.now_s() - o, t + 1e-9))
+        with shielded():  # a command published is counted before a stop takes effect
+            node.tick(t, sent_at_s=lambda t=t, o=origin_s: max(clock.now_s() - o, t + 1e-9))
 
 
 def run_lockstep(node: OperatorNode, inbox: Inbox) -> None:
@@ -413,6 +520,7 @@ __all__ = [
     "OperatorLoopConfig",
     "OperatorNode",
     "OperatorStats",
+    "plant_restarted",
     "run_lockstep",
     "run_realtime",
     "with_go_to_start",
