@@ -56,7 +56,7 @@ _HEADER = ("v", "type")
 _KNOWN = frozenset(_HEADER).union(*_FIELDS.values())
 #: The fields whose value is a container, and which container.
 _CONTAINERS = {"settings": "map", "release_s": "array", "commands": "array", "states": "array"}
-_MAX_ITEMS = max(f.MAX_SETTING_LIST_LEN, MAX_BATCH)  # longest array anywhere
+_MAX_ITEMS = max(f.MAX_SETTING_ITEMS, MAX_BATCH)  # most array items in one field
 #: What a field refused for holding a container must be instead.
 _SHAPE = MappingProxyType(
     {
@@ -273,12 +273,15 @@ def _length(data: bytes, at: int, size: int) -> int:
 
 def _walk(data: bytes, at: int, name: str) -> None:
     """Check the container value at ``data[at]`` before it is unpacked, without recursion: at
-    most MAX_NESTING containers deep, at most _MAX_ITEMS items each, no float32 and no ext.
+    most MAX_NESTING containers deep, at most _MAX_ITEMS array items in all, no float32 and no
+    ext (so a hostile field costs at most a bounded walk, whatever it claims).
 
-    An array whose items are all float64 (a list of times, a delay trace) is checked at once.
+    An array whose items are all float64 (a list of times, a delay trace), or all one-byte ints,
+    is checked at once.
     """
     stack: list[int] = []  # items left at each open level
     left = 1
+    items = 0  # array items seen so far in this field
     end = len(data)
     while True:
         while left == 0:
@@ -310,11 +313,18 @@ def _walk(data: bytes, at: int, name: str) -> None:
             limit = _MAX_ITEMS if kind == "array" else f.MAX_SETTINGS
             if n > limit:
                 raise _refuse(name, f"{kind} of {n} items", f"must have <= {limit}")
+            if kind == "array" and (items := items + n) > _MAX_ITEMS:
+                raise _refuse(
+                    name, f"arrays of {items}+ items", f"must have <= {_MAX_ITEMS} in all"
+                )
             if len(stack) >= MAX_NESTING:
                 raise _refuse(name, kind, f"containers must nest <= {MAX_NESTING} deep")
             at += head
             if kind == "array" and data[at : at + 9 * n : 9] == b"\xcb" * n:
                 at += 9 * n  # all float64: the common case, checked in one slice
+                continue
+            if kind == "array" and n and len(run := data[at : at + n]) == n and max(run) < 0x80:
+                at += n  # all small non-negative ints (one byte each): checked at once
                 continue
             stack.append(left)
             left = n if kind == "array" else 2 * n

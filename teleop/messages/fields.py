@@ -41,6 +41,10 @@ MAX_SETTING_KEY_LEN = 64
 MAX_SETTING_LIST_LEN = 8192
 """Longest list-of-floats setting value (room for a recorded delay trace)."""
 
+MAX_SETTING_ITEMS = 2 * MAX_SETTING_LIST_LEN
+"""Most list items in all of a message's settings together (a trace's times and delays), so
+that a message re-encoded with every item as float64 (9 bytes) stays under the payload cap."""
+
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _REPR_LEN = 80  # error messages quote at most this much of a (possibly huge, hostile) value
 _ITEMS = 4  # ... and at most this many items of a list or map
@@ -61,7 +65,7 @@ def _atom(value: object) -> str | None:
         return f"<memoryview of {value.nbytes} bytes>"
     if isinstance(value, np.ndarray):
         if value.size <= 2 * NQ and value.dtype.kind in "biufc":
-            return " ".join(repr(value).split())
+            return "array(" + repr(value.tolist()) + ")"  # numpy's repr costs ~50 µs
         return f"<array of shape {value.shape}, dtype {value.dtype}>"
     if isinstance(value, list | tuple | Mapping):
         return None
@@ -224,7 +228,11 @@ def _setting_value(name: str, value: object) -> SettingValue:
     if isinstance(value, list | tuple):
         if len(value) > MAX_SETTING_LIST_LEN:
             raise fail(name, value, f"must have at most {MAX_SETTING_LIST_LEN} elements")
-        return tuple(real(f"{name}[{i}]", x) for i, x in enumerate(value))
+        if all(type(x) is float or type(x) is int for x in value):  # one pass for the usual
+            floats = tuple(map(float, value))  # msgpack ints fit 64 bits: no OverflowError
+            if all(map(math.isfinite, floats)):
+                return floats
+        return tuple(real(f"{name}[{i}]", x) for i, x in enumerate(value))  # names the bad one
     raise fail(name, value, "must be a bool, int, float, str or list of floats")
 
 
@@ -233,7 +241,7 @@ def settings(name: str, value: object) -> Mapping[str, SettingValue]:
 
     Keys are identifiers (``[A-Za-z_][A-Za-z0-9_]*``) of at most 64 characters; at most 64
     entries; ints fit a signed 64-bit integer; floats are finite; strings have <= 4096
-    characters; lists have <= 8192 numbers and become tuples of floats.
+    characters; lists have <= 8192 numbers and become tuples of floats, <= 16384 in all.
     """
     if not isinstance(value, Mapping):
         raise fail(name, value, "must be a map")
@@ -249,4 +257,7 @@ def settings(name: str, value: object) -> Mapping[str, SettingValue]:
             requirement = f"must be an identifier of <= {MAX_SETTING_KEY_LEN} characters"
             raise fail(f"{name} key", key, requirement)
         result[key] = _setting_value(f"{name}[{key!r}]", item)
+    items = sum(len(v) for v in result.values() if isinstance(v, tuple))
+    if items > MAX_SETTING_ITEMS:
+        raise fail(name, value, f"must have at most {MAX_SETTING_ITEMS} list items in all")
     return MappingProxyType(result)
