@@ -1,0 +1,209 @@
+"""The fault matrix, part 2: processes stalled, killed and restarted, over real Zenoh in realtime.
+
+Plant, link and operator run as processes (``tests/testbed.py``), a watcher session beside
+them records every JointState the plant publishes (500 Hz here, so that peaks are seen) and
+the operator's telemetry. Faults, in two runs:
+
+* the operator stalled (SIGSTOP for 1 s), then killed (SIGTERM) and restarted;
+* the link killed (SIGTERM) and restarted, then the plant killed (SIGKILL, a crash) and
+  restarted.
+
+After each fault the plant holds (its watchdog) until ``teleop plant rearm``, or a restarted
+plant starts in INIT; the operator re-enters from the arm's pose. For every re-entry: no
+applied torque beyond 1.2 × the largest |τ| of the nominal run (the same scenario without
+faults, run in process), no joint faster than its URDF limit. For every process that wrote a
+report, every command accounted for: operator sent = link received (+ the few sent while no
+link ran), link received = forwarded + dropped + queued at its stop, plant received = the sum
+of its fates; and no applied torque ever beyond the effort limits. The lockstep impairment
+matrix is ``test_fault_matrix.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from ports import free_block
+from procs import Procs, wait_until
+from testbed import TRIO_PORTS, Watcher, ep
+
+from teleop.experiment.flags import scenario_from_argv
+from teleop.experiment.in_process import run
+from teleop.experiment.reference import reference_for
+from teleop.transport.zenoh_io import ZenohConfig, open_session
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+WAIT_S = 60.0  # generous deadline for events on a loaded machine; waits end when they occur
+DELAY = 0.3
+SCENARIO = ["--delay", str(DELAY), "--initial-estimate", str(DELAY)]
+FATES = ("applied", "stale", "out_of_order", "invalid", "held", "future")
+PEAKS: dict[str, tuple[float, float]] = {}  # fault -> (max |tau| / bound, max |qd_i| / v_i)
+
+
+@pytest.fixture(scope="module")
+def nominal_tau(arm) -> float:
+    """The largest |τ| applied in the nominal run: the scenario without faults, in process."""
+    s = scenario_from_argv(SCENARIO)
+    return float(np.max(np.abs(run(arm, s, reference_for(s)).trace.tau_applied)))
+
+
+class Rig:
+    """The processes of one run and the watcher, with the steps the faults are made of."""
+
+    def __init__(self, procs: Procs, port: int, watcher: Watcher, tmp) -> None:
+        self.procs, self.port, self.w, self.tmp = procs, port, watcher, tmp
+        self.n = {"plant": 0, "link": 0, "operator": 0}
+
+    def _name(self, role: str) -> str:
+        self.n[role] += 1
+        return f"{role}{self.n[role]}"
+
+    def report(self, name: str) -> dict:
+        return json.loads((self.tmp / f"{name}.json").read_text())
+
+    def plant(self, listen: int, connect: tuple[int, ...]):
+        name = self._name("plant")
+        return self.procs.start(
+            "plant", "--rate", "500", "--max-gap", "0.2",
+            "--report", str(self.tmp / f"{name}.json"), "--listen", ep(self.port + listen),
+            *self._connect(connect), name=name,
+        )  # fmt: skip
+
+    def link(self, listen: int, connect: tuple[int, ...]):
+        name = self._name("link")
+        return self.procs.start(
+            "link", "--set", f"delay_s={DELAY}", "--report", str(self.tmp / f"{name}.json"),
+            "--listen", ep(self.port + listen), *self._connect(connect), name=name,
+        )  # fmt: skip
+
+    def operator(self, listen: int, connect: tuple[int, ...]):
+        name = self._name("operator")
+        return self.procs.start(
+            "operator", *SCENARIO, "--repeat", "5", "--stats", str(self.tmp / f"{name}.json"),
+            "--listen", ep(self.port + listen), *self._connect(connect), name=name,
+        )  # fmt: skip
+
+    def _connect(self, ports: tuple[int, ...]) -> list[str]:
+        return [w for p in (*ports, 9) for w in ("--connect", ep(self.port + p))]
+
+    def running_for(self, seconds: float) -> None:
+        """Wait until the operator has ticked ``seconds`` more of its time."""
+        t0 = self.w.telemetry[-1].t_s if self.w.telemetry else 0.0
+        wait_until(lambda: self.w.telemetry and self.w.telemetry[-1].t_s >= t0 + seconds,
+                   WAIT_S, what=f"{seconds} s more of operator ticks")  # fmt: skip
+
+    def held(self) -> None:
+        wait_until(lambda: self.w.plant("status").mode == "HOLD", WAIT_S, what="HOLD")
+
+    def rearm(self, plant_port: int) -> None:
+        cmd = [sys.executable, "-m", "teleop.cli", "plant", "rearm", "--connect",
+               ep(self.port + plant_port)]  # fmt: skip
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout)["mode"] in ("INIT", "ACTIVE")
+
+    def reentry_peaks(self, fault: str, since: int, arm, nominal_tau: float) -> None:
+        """After a re-arm (or restart): ACTIVE again, then 3 s of states within the bounds."""
+        wait_until(lambda: any(s.mode == "ACTIVE" for s in self.w.states[since:]), WAIT_S,
+                   what="ACTIVE after the re-arm")  # fmt: skip
+        end = len(self.w.states)
+        self.running_for(3.0)
+        after = self.w.states[since : max(end, len(self.w.states))]
+        tau = max(float(np.max(np.abs(s.tau_applied))) for s in after)
+        speed = max(float(np.max(np.abs(s.qd) / arm.velocity_limit_rad_s)) for s in after)
+        PEAKS[fault] = (tau / (1.2 * nominal_tau), speed)
+        print(f"{fault}: max |tau| {tau:.1f} N·m (bound {1.2 * nominal_tau:.1f}), "
+              f"max |qd_i|/v_i {speed:.3f}")  # fmt: skip
+        assert tau <= 1.2 * nominal_tau, (fault, tau, nominal_tau)
+        assert speed <= 1.0, (fault, speed)
+
+
+def check_plant(report: dict, arm, watcher: Watcher) -> None:
+    assert report["received"] == sum(report[f] for f in FATES), report
+    assert all(np.all(np.abs(s.tau_applied) <= arm.effort_limit_Nm + 1e-9) for s in watcher.states)
+
+
+def check_link(report: dict) -> dict:
+    c = report["channels"]["command"]
+    assert c["submitted"] == c["delivered"] + c["dropped"] + c["queued"], c
+    mc = c["model_counters"]
+    assert mc["duplicated"] == mc["duplicates_delivered"] + mc["queued_duplicates"]
+    return c
+
+
+def test_operator_stalled_then_killed_and_restarted(tmp_path, arm, nominal_tau):
+    port = free_block(TRIO_PORTS)
+    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
+        w = Watcher(session)
+        bed = Rig(procs, port, w, tmp_path)
+        plant = bed.plant(0, ())
+        link = bed.link(1, (0,))
+        op1 = bed.operator(2, (0, 1))
+        bed.running_for(2.0)
+
+        op1.popen.send_signal(signal.SIGSTOP)  # a 1-s stall: the plant's watchdog holds
+        time.sleep(1.0)
+        op1.popen.send_signal(signal.SIGCONT)
+        bed.held()
+        since = len(w.states)
+        bed.rearm(0)
+        bed.reentry_peaks("operator stalled 1 s", since, arm, nominal_tau)
+
+        procs.stop(op1, sig=signal.SIGTERM)  # killed: its stats are written on SIGTERM
+        bed.held()
+        op2 = bed.operator(3, (0, 1))
+        wait_until(lambda: (tmp_path / "operator1.json").exists(), WAIT_S, what="its stats")
+        n_tel = len(w.telemetry)
+        wait_until(lambda: len(w.telemetry) > n_tel + 20, WAIT_S, what="the new operator")
+        since = len(w.states)
+        bed.rearm(0)
+        bed.reentry_peaks("operator killed, restarted", since, arm, nominal_tau)
+
+        procs.stop(op2)
+        procs.stop(link)
+        procs.stop(plant)
+    sent = sum(bed.report(f"operator{i}")["ticks"] for i in (1, 2))
+    c = check_link(bed.report("link1"))
+    assert c["submitted"] == sent  # the link ran throughout: it received every command
+    p = bed.report("plant1")
+    check_plant(p, arm, w)
+    assert p["received"] == c["delivered"] + c["model_counters"]["duplicates_delivered"]
+    assert p["held"] > 0  # the operators' commands in flight at each fault met the HOLD
+
+
+def test_link_then_plant_killed_and_restarted(tmp_path, arm, nominal_tau):
+    port = free_block(TRIO_PORTS)
+    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
+        w = Watcher(session)
+        bed = Rig(procs, port, w, tmp_path)
+        plant1 = bed.plant(0, ())
+        link1 = bed.link(1, (0,))
+        op = bed.operator(2, (0, 1))
+        bed.running_for(2.0)
+
+        procs.stop(link1, sig=signal.SIGTERM)  # no commands reach the plant: it holds
+        bed.held()
+        link2 = bed.link(4, (0, 2))
+        since = len(w.states)
+        bed.running_for(0.3)  # states flow again (the operator sees HOLD, sends nothing)
+        bed.rearm(0)
+        bed.reentry_peaks("link killed, restarted", since, arm, nominal_tau)
+
+        procs.kill(plant1)  # a crash: its counters die with it
+        since = len(w.states)
+        bed.plant(5, (2, 4))  # a new plant, INIT at its initial pose: no re-arm needed
+        bed.reentry_peaks("plant crashed, restarted", since, arm, nominal_tau)
+
+        procs.stop(op)
+        procs.stop(link2)
+        procs.stop(procs.sup.children["plant2"])
+    sent = bed.report("operator1")["ticks"]
+    links = [check_link(bed.report(f"link{i}")) for i in (1, 2)]
+    lost = sent - sum(c["submitted"] for c in links)
+    assert 0 <= lost <= 3, lost  # only the commands sent while the first link was stopping
+    check_plant(bed.report("plant2"), arm, w)
