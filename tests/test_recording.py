@@ -9,22 +9,13 @@ import pytest
 import rerun as rr
 
 from teleop.errors import ConfigError, TeleopError
-from teleop.recording import (
-    ArmVisual,
-    close_stream,
-    dashboard,
-    entity_paths,
-    has_blueprint,
-    open_stream,
-    paths,
-    scalar_series,
-    send_series,
-    set_timelines,
-    trace_series,
-    write_run_recording,
-)
-from teleop.recording.readback import component_series
-from teleop.recording.streams import decimate
+from teleop.recording import paths
+from teleop.recording.arm3d import ArmVisual
+from teleop.recording.blueprint import dashboard
+from teleop.recording.live import set_timelines
+from teleop.recording.readback import component_series, entity_paths, has_blueprint, scalar_series
+from teleop.recording.streams import close_stream, decimate, open_stream, write_run_recording
+from teleop.recording.traces import send_series, trace_series
 from teleop.trace import RunTrace
 
 DT_S = 1e-3

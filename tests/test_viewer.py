@@ -41,17 +41,10 @@ from teleop.messages import (
     TorqueCommand,
     encode,
 )
-from teleop.recording import (
-    close_stream,
-    entity_paths,
-    has_blueprint,
-    open_stream,
-    paths,
-    scalar_series,
-    send_series,
-)
-from teleop.recording.readback import component_series
-from teleop.recording.streams import decimate
+from teleop.recording import paths
+from teleop.recording.readback import component_series, entity_paths, has_blueprint, scalar_series
+from teleop.recording.streams import close_stream, decimate, open_stream
+from teleop.recording.traces import send_series
 from teleop.robot import ARM_JOINTS
 from teleop.transport.base import Sample
 from teleop.transport.memory import MemoryInbox

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from teleop.errors import ConfigError
-from teleop.recording.streams import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
+from teleop.recording.ports import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from teleop.review.runs import COMPARE_FILE, DEFAULT_OUT_DIR
 from teleop.review.sweep import DEFAULT_TOP, RANK_METRIC
 
@@ -36,11 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     view.add_argument("--serve", action="store_true",
                       help="serve the comparison on the web viewer until Ctrl-C")  # fmt: skip
     p.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT,
-                   help=f"web viewer port for --serve (default {DEFAULT_WEB_PORT})")  # fmt: skip
+                   help=f"web viewer port for --serve (default: {DEFAULT_WEB_PORT})")  # fmt: skip
     p.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT,
-                   help=f"gRPC port for --serve (default {DEFAULT_GRPC_PORT})")  # fmt: skip
+                   help=f"gRPC port for --serve (default: {DEFAULT_GRPC_PORT})")  # fmt: skip
     p.add_argument("--top", type=int, default=DEFAULT_TOP, metavar="K",
-                   help=f"sweeps: the K best and worst runs (default {DEFAULT_TOP})")  # fmt: skip
+                   help=f"sweeps: the K best and worst runs (default: {DEFAULT_TOP})")  # fmt: skip
     p.set_defaults(func=run_command)
 
 

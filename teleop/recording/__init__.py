@@ -14,36 +14,8 @@ See :mod:`teleop.recording.paths` for the entity-path convention.
 * :mod:`~teleop.recording.streams`: opening and closing streams; a run's .rrd.
 * :mod:`~teleop.recording.compare`: several runs in one .rrd, each under ``/runs/<label>``.
 * :mod:`~teleop.recording.readback`: reading a saved .rrd back.
+* :mod:`~teleop.recording.ports`: the default ports of a served stream (no Rerun import).
+
+Import from the modules: the package imports nothing, so that a command's ``--help`` does not
+load Rerun.
 """
-
-from teleop.recording.arm3d import ArmVisual
-from teleop.recording.blueprint import dashboard
-from teleop.recording.live import log_plant_counters, log_plant_mode, set_timelines
-from teleop.recording.readback import entity_paths, has_blueprint, scalar_series
-from teleop.recording.streams import (
-    close_stream,
-    open_stream,
-    recording_session,
-    write_run_recording,
-)
-from teleop.recording.styles import log_styles
-from teleop.recording.traces import send_series, send_trace, trace_series
-
-__all__ = [
-    "ArmVisual",
-    "close_stream",
-    "dashboard",
-    "entity_paths",
-    "has_blueprint",
-    "log_plant_counters",
-    "log_plant_mode",
-    "log_styles",
-    "open_stream",
-    "recording_session",
-    "scalar_series",
-    "send_series",
-    "send_trace",
-    "set_timelines",
-    "trace_series",
-    "write_run_recording",
-]

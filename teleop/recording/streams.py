@@ -20,16 +20,13 @@ import rerun.blueprint as rrb
 from teleop.errors import ConfigError, TeleopError
 from teleop.recording.arm3d import ArmVisual
 from teleop.recording.blueprint import dashboard
+from teleop.recording.ports import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from teleop.recording.styles import log_styles
 from teleop.recording.traces import send_trace
 from teleop.robot.arm import ArmModel
 from teleop.trace import RunTrace
 
 DEFAULT_APP_ID = "teleop"
-#: HTTP port of the web viewer a serving stream hosts.
-DEFAULT_WEB_PORT = 9090
-#: Port of the gRPC server a serving stream hosts (and of a spawned native viewer).
-DEFAULT_GRPC_PORT = 9876
 
 
 def grpc_url(port: int, host: str = "127.0.0.1") -> str:
