@@ -125,8 +125,8 @@ def test_bad_waypoint_files_are_one_line(tmp_path, rows, fragment):
 @pytest.mark.slow
 def test_experiment_writes_outputs_and_is_deterministic(tmp_path):
     runs = []
-    for name in ("a", "b"):
-        out = teleop("experiment", "paper-over", "--out", str(tmp_path / name))
+    for name, extra in (("a", ()), ("b", ("--no-recording", "--no-figures"))):
+        out = teleop("experiment", "paper-over", "--out", str(tmp_path / name), *extra)
         assert out.returncode == 0, out.stderr
         runs.append(tmp_path / name / "paper-over")
     a, b = runs

@@ -318,6 +318,7 @@ def test_keep_and_rerun_write_the_run_folder_with_the_same_metrics(tmp_path):
         (["--grid", "delay_s=-1"], "delay_s"),
         (["--set", "gamma=1,2"], "gamma"),
         (["--workers", "-1"], "--workers"),
+        (["--scheduler", "tcp://127.0.0.1:1", "--scheduler-timeout", "0"], "--scheduler-timeout"),
         (["--workers", "1", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler"),
         (["--rerun", "0123456789abcdef"], "is no run of"),
         (["missing-spec.toml"], "cannot be read"),

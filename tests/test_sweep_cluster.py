@@ -124,7 +124,7 @@ def test_a_sweep_through_a_running_dask_scheduler_gives_the_local_table(tmp_path
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     port = free_port()
     cmd = [sys.executable, "-m", "teleop.cli", "sweep", *GRID, "--out", str(tmp_path / "s"),
-           "--scheduler", f"tcp://127.0.0.1:{port}"]  # fmt: skip
+           "--scheduler", f"tcp://127.0.0.1:{port}", "--scheduler-timeout", "1.5"]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from teleop.experiment.flags import add_scenario_flags
+from teleop.sweep.execute import CONNECT_TIMEOUT_S
 
 EPILOG = """\
 keys: a scenario field (delay_s is the command path's delay; initial_estimate_s, controller,
@@ -57,7 +58,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         dest="fixed",
         help="a fixed setting for every run, in the grid's keys (repeatable)",
     )
-    p.add_argument("--replicates", type=int, help="runs per grid point, each its own seed")
+    p.add_argument(
+        "--replicates",
+        type=int,
+        help="runs per grid point, each its own seed (default: the spec's, else 1)",
+    )
     p.add_argument("--out", type=Path, help="output folder (default: sweeps/NAME)")
     p.add_argument(
         "--workers",
@@ -65,7 +70,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="local Dask worker processes (default: one per core; 0: no Dask)",
     )
     p.add_argument(
-        "--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://HOST:8786"
+        "--scheduler",
+        metavar="ADDRESS",
+        help="use a running Dask scheduler, e.g. tcp://HOST:8786 (default: none, an embedded "
+        "cluster of --workers)",
+    )
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=CONNECT_TIMEOUT_S,
+        metavar="S",
+        help=f"wait this long for --scheduler to answer [s] (default: {CONNECT_TIMEOUT_S:g})",
     )
     p.add_argument("--batch", type=int, help="runs per Dask task (default: automatic)")
     p.add_argument(
@@ -80,7 +95,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--rerun",
         metavar="RUN_ID",
         help="run one run of the sweep in --out again, with its recording and "
-        "figures, into OUT/runs/RUN_ID",
+        "figures, into OUT/runs/RUN_ID (default: none, run the sweep)",
     )
     p.add_argument("--no-report", action="store_true", help="a study: skip figures and report")
     add_scenario_flags(
@@ -128,7 +143,8 @@ def run_command(args: argparse.Namespace) -> int:
     # Nothing to run (and nothing to keep): no cluster to start.
     idle = todo == 0 and keep.rule == "none"
     try:
-        with runner(0 if idle else args.workers, None if idle else args.scheduler) as where:
+        scheduler = None if idle else args.scheduler
+        with runner(0 if idle else args.workers, scheduler, args.scheduler_timeout) as where:
             if todo:
                 print(
                     f"{sweep.name}: {todo} of {len(runs)} runs to do on {where.where} -> {out}/",

@@ -106,12 +106,14 @@ def _lost(job: Job, message: str) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def runner(workers: int | None, scheduler: str | None) -> Iterator[Runner]:
+def runner(workers: int | None, scheduler: str | None,
+           connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Runner]:  # fmt: skip
     """A :class:`Runner`, its cluster stopped on exit.
 
     Args:
         workers: Local worker processes (None: one per core; 0: no Dask, this process).
         scheduler: Address of an existing scheduler (then ``workers`` must be None).
+        connect_timeout_s: How long to wait for ``scheduler`` to answer, in [s].
 
     Raises:
         ConfigError: both given, or a negative worker count.
@@ -119,6 +121,8 @@ def runner(workers: int | None, scheduler: str | None) -> Iterator[Runner]:
     """
     if scheduler is not None and workers is not None:
         raise ConfigError("--workers", workers, "the cluster behind --scheduler has its own")
+    if not 0 < connect_timeout_s < math.inf:
+        raise ConfigError("--scheduler-timeout", connect_timeout_s, "must be finite and > 0 [s]")
     if workers is not None and workers < 0:
         raise ConfigError("--workers", workers, "must be >= 0")
     if workers == 0:
@@ -131,7 +135,7 @@ def runner(workers: int | None, scheduler: str | None) -> Iterator[Runner]:
         logging.getLogger(name).setLevel(quiet)
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+            client = Client(scheduler, timeout=connect_timeout_s)
         except (OSError, TimeoutError, ValueError) as exc:
             raise SweepError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
         with client:
