@@ -77,9 +77,10 @@ def register_actions(parser: argparse.ArgumentParser) -> None:
                 "--urdf",
                 type=Path,
                 metavar="FILE",
-                help="also write the plant's URDF text to FILE, byte for byte (checked at start)",
+                help="also write the plant's URDF text to FILE, byte for byte (checked at "
+                "start) (default: none)",
             )
-        add_query_flags(a, "a plant")
+        add_query_flags(a, "plant")
         a.set_defaults(func=run_model if op == "model" else run_action)
 
 

@@ -41,6 +41,7 @@ from teleop.transport.zenoh_io import (
     ZenohTransport,
     add_zenoh_flags,
     open_session,
+    say_started,
     wait_for_liveliness,
     zenoh_config_from_args,
 )
@@ -75,7 +76,7 @@ def add_plant_flags(p: argparse.ArgumentParser) -> None:
     add_flags(p, PlantServerConfig)
     p.add_argument("--waypoints", type=Path, metavar="FILE",
                    help="start at waypoint 0 of this TOML/JSON waypoint file (as teleop "
-                   "experiment); instead of --initial-pose")  # fmt: skip
+                   "experiment); instead of --initial-pose (default: none)")  # fmt: skip
 
 
 def config_from_args(args: argparse.Namespace, arm: ArmModel) -> PlantServerConfig:
@@ -161,7 +162,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=DESCRIPTION + " " + ACTIONS_TEXT,
     )
     add_plant_flags(p)
-    add_zenoh_flags(p)
+    add_zenoh_flags(p, process="plant")
     p.set_defaults(func=run_command)
     register_actions(p)  # teleop plant hold | rearm | status: plant_server.control
 
@@ -177,9 +178,11 @@ def run_command(args: argparse.Namespace) -> int:
         probe = Plant(arm, config.q0, config.physics, config.gate)
         check_physics_rate(config.physics.physics_rate_hz, step_cost_s(probe, time.perf_counter))
     keys = Keys(args.prefix)
+    zenoh_config = zenoh_config_from_args(args)
     with one_line_errors():
-        session = open_session(zenoh_config_from_args(args))
+        session = open_session(zenoh_config)
     with session:
+        say_started("teleop plant", zenoh_config, keys.prefix)
         report = serve(session, keys, arm, config)
     print(
         f"plant: stopped ({report['exit_reason']}) at t = {report['t_s']:.3f} s; "
@@ -196,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = OneLineParser(prog="python -m plant_server", description=DESCRIPTION)
     add_plant_flags(parser)
-    add_zenoh_flags(parser)
+    add_zenoh_flags(parser, process="plant")
     args = parser.parse_args(argv)
     return run_reporting_errors(parser.prog, run_command, args)
 

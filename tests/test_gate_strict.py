@@ -96,8 +96,9 @@ def test_future_and_float32_stamps_are_refused_a_normal_command_in_the_same_50_m
     port = free_port()
     with open_session(ZenohConfig(listen=(endpoint(port),))) as session, Procs() as procs:
         c = Client(session)
-        plant = procs.start("plant", "--connect", endpoint(port), "--prefix", KEYS.prefix,
-                            "--max-gap", "30", "--report", str(report), name="plant")  # fmt: skip
+        plant = procs.start("plant", "--listen", endpoint(free_port()), "--connect",
+                            endpoint(port), "--prefix", KEYS.prefix, "--max-gap", "30",
+                            "--report", str(report), name="plant")  # fmt: skip
         wait_until(lambda: c.states, WAIT_S, what="the plant's first state")
         wait_until(lambda: c.cmd.matching_status.matching, WAIT_S, what="the plant's cmd sub")
 
@@ -145,8 +146,9 @@ def test_a_flood_of_250_kb_payloads_does_not_starve_the_plant(tmp_path):
     n = 100
     with open_session(ZenohConfig(listen=(endpoint(port),))) as session, Procs() as procs:
         c = Client(session)
-        plant = procs.start("plant", "--connect", endpoint(port), "--prefix", KEYS.prefix,
-                            "--report", str(report), name="plant")  # fmt: skip
+        plant = procs.start("plant", "--listen", endpoint(free_port()), "--connect",
+                            endpoint(port), "--prefix", KEYS.prefix, "--report", str(report),
+                            name="plant")  # fmt: skip
         wait_until(lambda: len(c.states) > 20, WAIT_S, what="the plant's states")
         wait_until(lambda: c.cmd.matching_status.matching, WAIT_S, what="the plant's cmd sub")
         t0 = time.monotonic()

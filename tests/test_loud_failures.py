@@ -163,8 +163,9 @@ def test_the_operator_writes_its_trace_and_stats_on_a_timeout_and_on_sigterm(tmp
         pub = session.declare_publisher(keys.state)
         ops = {}
         for name, extra in (("timeout", ["--state-timeout", "1"]), ("sigterm", [])):
-            ops[name] = p.start("operator", "--connect", f"tcp/127.0.0.1:{port}", "--prefix",
-                                keys.prefix, "--trace", str(tmp_path / f"{name}.csv"), "--stats",
+            ops[name] = p.start("operator", "--listen", f"tcp/127.0.0.1:{free_port()}",
+                                "--connect", f"tcp/127.0.0.1:{port}", "--prefix", keys.prefix,
+                                "--trace", str(tmp_path / f"{name}.csv"), "--stats",
                                 str(tmp_path / f"{name}.json"), *extra, name=name)  # fmt: skip
 
         def publish() -> None:

@@ -108,7 +108,8 @@ def client_session(port: int) -> zenoh.Session:
 
 
 def plant_args(port: int, *extra: str) -> list[str]:
-    return ["plant", "--connect", endpoint(port), "--prefix", KEYS.prefix, *extra]
+    return ["plant", "--listen", endpoint(free_port()), "--connect", endpoint(port), "--prefix",
+            KEYS.prefix, *extra]  # fmt: skip
 
 
 def counters(status: PlantStatus) -> dict[str, int]:
@@ -367,7 +368,8 @@ def test_lockstep_without_batches_is_a_one_line_error(tmp_path):
         assert c.next_state().seq == 0
         assert wait_exit(plant, WAIT_S) == 2
         status = c.new_statuses()[-1]
-    lines = plant.log_text().strip().splitlines()
+    started, *lines = plant.log_text().strip().splitlines()
+    assert started.startswith("teleop plant: listening on "), started  # then the error alone
     assert len(lines) == 1 and "no command batch for tick 0" in lines[0], lines
     assert status.mode == "STOPPED"
 

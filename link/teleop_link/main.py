@@ -35,6 +35,7 @@ from teleop.transport.zenoh_io import (
     add_zenoh_flags,
     control_query,
     open_session,
+    start_line,
     zenoh_config_from_args,
 )
 from teleop_link.config import LinkProcessConfig
@@ -82,7 +83,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="initial command-path impairment, repeatable (e.g. --set delay_s=0.9). " + KEYS_HELP,
+        help="initial command-path impairment, repeatable, e.g. --set delay_s=0.9 (default: "
+        "none, forward at once). " + KEYS_HELP,
     )
     p.add_argument(
         "--state-set",
@@ -92,7 +94,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="state-path impairment, repeatable (default: forward at once)",
     )
-    add_zenoh_flags(p)
+    add_zenoh_flags(p, process="link")
     p.set_defaults(func=run_process)
 
     actions = p.add_subparsers(dest="action", metavar="{get,set}", parser_class=type(p))
@@ -101,7 +103,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="print the running link's settings as JSON",
         description="Query link/control and print the settings in force as JSON. " + EXIT_HELP,
     )
-    add_query_flags(g, "a link")
+    add_query_flags(g, "link")
     g.set_defaults(func=run_get)
     s = actions.add_parser(
         "set",
@@ -112,7 +114,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=KEYS_HELP + " Example: teleop link set ramp_to_s=0.3 ramp_duration_s=5",
     )
     s.add_argument("assignments", nargs="+", metavar="KEY=VALUE", help="settings to change")
-    add_query_flags(s, "a link")
+    add_query_flags(s, "link")
     s.set_defaults(func=run_set)
 
 
@@ -133,8 +135,11 @@ def config_from_args(args: argparse.Namespace) -> LinkProcessConfig:
     return config
 
 
-def serve(session, keys: Keys, config: LinkProcessConfig) -> dict[str, object]:
+def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> dict[str, object]:
     """Run the link on an open session until SIGINT/SIGTERM; write the report; return it.
+
+    ``started`` (its endpoints, :func:`~teleop.transport.zenoh_io.start_line`) goes to stderr
+    once the link's keys are declared: from then on it forwards.
 
     Raises:
         TeleopError: lockstep cannot go on (after writing the report).
@@ -151,12 +156,8 @@ def serve(session, keys: Keys, config: LinkProcessConfig) -> dict[str, object]:
     inbox = transport.subscribe([keys.command_raw, keys.state_raw])
     queries = transport.queryable(keys.link_control)
     transport.announce(keys.link_alive)
-    print(
-        f"teleop link: {config.loop.clock.value}, listening on {keys.command_raw} and "
-        f"{keys.state_raw}",
-        file=sys.stderr,
-        flush=True,
-    )
+    if started:
+        print(started, file=sys.stderr, flush=True)
     # SIGINT/SIGTERM are the normal way to stop a link.
     loop = run_lockstep if lockstep else run_realtime
     error: BaseException | None
@@ -185,10 +186,11 @@ def run_process(args: argparse.Namespace) -> int:
     """Run the link until SIGINT/SIGTERM; 0 on a clean stop."""
     install_termination_handlers()
     config = config_from_args(args)
+    keys, zenoh_config = Keys(args.prefix), zenoh_config_from_args(args)
     with one_line_errors():
-        session = open_session(zenoh_config_from_args(args))
+        session = open_session(zenoh_config)
     with session:
-        serve(session, Keys(args.prefix), config)
+        serve(session, keys, config, start_line("teleop link", zenoh_config, keys.prefix))
     return 0
 
 

@@ -28,6 +28,7 @@ from teleop.transport.zenoh_io import (
     ZenohTransport,
     add_zenoh_flags,
     open_session,
+    say_started,
     zenoh_config_from_args,
 )
 from teleop_operator.config import OperatorProcessConfig
@@ -68,7 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=DESCRIPTION,
     )
     add_operator_flags(p)
-    add_zenoh_flags(p)
+    add_zenoh_flags(p, process="operator")
     p.set_defaults(func=run_command)
 
 
@@ -98,9 +99,11 @@ def run_command(args: argparse.Namespace) -> int:
     clock = WallClock()
     end = "duration"
     error: BaseException | None = None
+    zenoh_config = zenoh_config_from_args(args)
     with one_line_errors():
-        session = open_session(zenoh_config_from_args(args))
+        session = open_session(zenoh_config)
     with session:
+        say_started("teleop operator", zenoh_config, keys.prefix)
         qos = {
             keys.command_raw: Qos(priority=zenoh.Priority.REAL_TIME),
             keys.controller_telemetry: LOSSY,
@@ -135,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = OneLineParser(prog="python -m teleop_operator", description=DESCRIPTION)
     add_operator_flags(parser)
-    add_zenoh_flags(parser)
+    add_zenoh_flags(parser, process="operator")
     args = parser.parse_args(argv)
     return run_reporting_errors(parser.prog, run_command, args)
 

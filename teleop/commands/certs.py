@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="a further DNS name or IP address the certificates answer to, "
                       f"besides {' and '.join(LOOPBACK_HOSTS)} (repeatable)")  # fmt: skip
     init.add_argument("--days", type=int, default=CertSpec.valid_days, metavar="N",
-                      help=f"validity in days (default {CertSpec.valid_days})")  # fmt: skip
+                      help=f"validity in days (default: {CertSpec.valid_days})")  # fmt: skip
     init.add_argument("--force", action="store_true",
                       help="replace the files of an existing folder")  # fmt: skip
     init.set_defaults(func=run_init)

@@ -34,7 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "paper-fixed (no adaptation, D=0.9, D̂0 in 0.9/0.85/0.8/0.78). " + VERDICT_HELP,
     )
     add_scenario_flags(p)
-    p.add_argument("--out", type=Path, help="write each run's folder under DIR")
+    p.add_argument(
+        "--out", type=Path, help="write each run's folder under DIR (default: none, no files)"
+    )
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON lines")

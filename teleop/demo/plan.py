@@ -22,10 +22,18 @@ from teleop.messages.keys import Keys
 from teleop.settings.flags import flag, to_argv
 from teleop.sim.dynamics import PlantConfig
 from teleop.sim.gate import GateConfig
+from teleop.transport.zenoh_io import (
+    DEFAULT_BASE_PORT,
+    DEFAULT_HOST,
+    ENV_CONNECT,
+    ENV_LISTEN,
+    ENV_SECURE,
+    PROCESS_ROLES,
+    role_endpoints,
+)
 
-ROLES = ("plant", "link", "viewer", "operator")  # start order
+ROLES = PROCESS_ROLES  # start order; the i-th listens on base_port + i
 VIEWER_NICENESS = 10
-DEFAULT_BASE_PORT = 7447
 #: The lockstep plant waits this long for the other three to come up (each loads the arm model)
 #: and then for each batch, in wall [s]: generous, for a loaded machine.
 LOCKSTEP_WAIT_S = 60.0
@@ -73,7 +81,7 @@ class DemoSettings:
     scenario: Scenario
     duration_s: float
     base_port: int = DEFAULT_BASE_PORT
-    host: str = "127.0.0.1"
+    host: str = DEFAULT_HOST
     prefix: str = DEFAULT_PREFIX
     viewer_args: tuple[str, ...] = field(default_factory=tuple)
     secure: Path | None = None
@@ -125,9 +133,9 @@ def scheme(secure: bool) -> str:
 
 
 def endpoints(settings: DemoSettings) -> dict[str, str]:
-    """Role -> the endpoint it listens on (TCP, or TLS under ``secure``)."""
-    proto = scheme(settings.secure is not None)
-    return {r: f"{proto}/{settings.host}:{settings.base_port + i}" for i, r in enumerate(ROLES)}
+    """Role -> the endpoint it listens on (TCP, or TLS under ``secure``): at the default
+    ``base_port`` and ``host``, each process's own default (``ROLE_ENDPOINTS``)."""
+    return role_endpoints(settings.base_port, settings.host, settings.secure is not None)
 
 
 def plan(settings: DemoSettings) -> list[ProcessSpec]:
@@ -190,10 +198,9 @@ def compose_document(settings: DemoSettings | None = None) -> dict[str, object]:
 
     Every container listens on ``tcp/0.0.0.0:7447`` and connects to the services started
     before it by name (``tcp/plant:7447``, ...), through TELEOP_ZENOH_LISTEN and
-    TELEOP_ZENOH_CONNECT (read by :func:`teleop.transport.zenoh_io.zenoh_config_from_args`).
+    TELEOP_ZENOH_CONNECT (read by :func:`teleop.transport.zenoh_io.zenoh_config_from_args`;
+    the plant's is empty: it connects to none).
     """
-    from teleop.transport.zenoh_io import ENV_CONNECT, ENV_LISTEN
-
     settings = settings or compose_settings()
     services: dict[str, object] = {}
     for i, spec in enumerate(plan(settings)):
@@ -225,8 +232,6 @@ def compose_secure_document(settings: DemoSettings | None = None) -> dict[str, o
     pointing there (the same as ``--secure /app/certs``: each presents its role's certificate)
     and ``tls/`` endpoints; the commands are the plain file's.
     """
-    from teleop.transport.zenoh_io import ENV_CONNECT, ENV_LISTEN, ENV_SECURE
-
     settings = settings or compose_settings()
     proto = scheme(True)
     services: dict[str, object] = {}

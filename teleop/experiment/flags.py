@@ -23,7 +23,8 @@ from teleop.settings.link import (
 
 SET_HELP = (
     "{path} impairment as the link's KEY=VALUE settings (`teleop link --help` lists the keys), "
-    "e.g. jitter=normal jitter_std_s=0.005 or ramp_to_s=0.6 ramp_duration_s=2; repeatable"
+    "e.g. jitter=normal jitter_std_s=0.005 or ramp_to_s=0.6 ramp_duration_s=2; repeatable "
+    "(default: none, the preset's link)"
 )
 
 

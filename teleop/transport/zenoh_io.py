@@ -1,6 +1,9 @@
 """Zenoh the way every teleop process uses it: sessions, and the loops' Transport over them.
 
-Peer mode, fixed endpoints and multicast scouting off by default (deterministic on loopback);
+Peer mode, fixed endpoints and multicast scouting off by default (deterministic on loopback).
+Each process listens on its role's endpoint of :data:`ROLE_ENDPOINTS` (loopback, 7447-7450)
+unless told otherwise and connects to the others', so that the four find each other on one
+machine with no flags; a control client (``teleop plant status``) connects to its server's.
 ``--config FILE`` loads a full Zenoh JSON5 config instead, and ``--cfg KEY:VALUE`` overrides single
 keys, as the zenoh-python examples do (docs/transport.md has the pitfalls handled here).
 ``--secure DIR`` makes every link mutual TLS with the role's certificate from DIR and turns on
@@ -17,6 +20,8 @@ import datetime as dt
 import json
 import os
 import queue
+import re
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -37,15 +42,59 @@ from teleop.transport.acl import (
 )
 from teleop.transport.base import Sample
 
-#: Environment variables a container (docker-compose.yml) uses to pass endpoints.
+#: Environment variables a container (docker-compose.yml) uses to pass endpoints, comma-separated
+#: (set but empty: none), in place of ``--connect`` / ``--listen``.
 ENV_CONNECT = "TELEOP_ZENOH_CONNECT"
 ENV_LISTEN = "TELEOP_ZENOH_LISTEN"
 ENV_CONFIG = "TELEOP_ZENOH_CONFIG"
 #: ... and the certificate folder of ``--secure`` (docker-compose.secure.yml).
 ENV_SECURE = "TELEOP_ZENOH_SECURE"
-#: The processes whose subcommand name is their role (``teleop plant`` presents plant.pem).
-PROCESS_ROLES = ("plant", "link", "operator", "viewer")
+#: The processes whose subcommand name is their role (``teleop plant`` presents plant.pem), in
+#: the order ``teleop demo`` starts them: the i-th listens on ``DEFAULT_BASE_PORT + i``.
+PROCESS_ROLES = ("plant", "link", "viewer", "operator")
+#: The processes listen on loopback by default: nothing off this machine reaches them.
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_BASE_PORT = 7447
 DEFAULT_PREFIX = "teleop/baxter"
+
+
+def role_endpoints(
+    base_port: int = DEFAULT_BASE_PORT, host: str = DEFAULT_HOST, secure: bool = False
+) -> dict[str, str]:
+    """Role -> the endpoint it listens on: ``tcp/HOST:PORT`` (``tls/`` under ``--secure``) with
+    PORT = ``base_port`` + its index in :data:`PROCESS_ROLES` (also ``teleop demo``'s layout)."""
+    scheme = "tls" if secure else "tcp"
+    return {role: f"{scheme}/{host}:{base_port + i}" for i, role in enumerate(PROCESS_ROLES)}
+
+
+#: Where each process listens by default: plant tcp/127.0.0.1:7447, link :7448, viewer :7449,
+#: operator :7450. Each also connects by default to the other three, and a control client
+#: (``teleop plant status``, ``teleop link set``) to its server's.
+ROLE_ENDPOINTS = role_endpoints()
+
+
+def default_endpoints(
+    process: str | None, server: str | None = None, secure: bool = False
+) -> tuple[tuple[str, ...] | None, tuple[str, ...]]:
+    """The (listen, connect) endpoints of a session that no flag, variable or file sets.
+
+    Args:
+        process: The role of a process (``teleop plant``): it listens on its own endpoint of
+            :func:`role_endpoints` and connects to every other role's (a process given its
+            listen endpoints takes no default connects: :func:`zenoh_config_from_args`).
+        server: The role a control client asks (``teleop plant status``: plant): it listens on
+            nothing and connects to that role's endpoint.
+        secure: ``tls/`` endpoints instead of ``tcp/``.
+
+    Returns:
+        With neither role: (None, ()), Zenoh's own listen default and no connect.
+    """
+    eps = role_endpoints(secure=secure)
+    if process is not None:
+        return (eps[process],), tuple(ep for role, ep in eps.items() if role != process)
+    if server is not None:
+        return (), (eps[server],)
+    return None, ()
 
 
 @dataclass(frozen=True)
@@ -99,8 +148,9 @@ class ZenohConfig:
 
     Attributes:
         mode: "peer" or "client".
-        listen: Endpoints to listen on, e.g. ("tcp/127.0.0.1:7447",).
-        connect: Endpoints to connect to.
+        listen: Endpoints to listen on, e.g. ("tcp/127.0.0.1:7447",); () for none; None for
+            the file's, or else Zenoh's own default (tcp/[::]:0: every interface, a random port).
+        connect: Endpoints to connect to (none: the file's, if any).
         config_file: A Zenoh JSON5 configuration file; overrides the defaults above.
         overrides: (key, JSON5 value) pairs applied after the above.
         multicast_scouting: Whether to scout with UDP multicast.
@@ -109,7 +159,7 @@ class ZenohConfig:
     """
 
     mode: str = "peer"
-    listen: tuple[str, ...] = ()
+    listen: tuple[str, ...] | None = None
     connect: tuple[str, ...] = ()
     config_file: str | None = None
     overrides: tuple[tuple[str, str], ...] = field(default_factory=tuple)
@@ -119,7 +169,7 @@ class ZenohConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
             raise ConfigError("--mode", self.mode, "must be peer or client")
-        for ep in (*self.listen, *self.connect):
+        for ep in (*(self.listen or ()), *self.connect):
             if "/" not in ep:
                 raise ConfigError("endpoint", ep, "must look like tcp/127.0.0.1:7447")
             if self.secure is not None:
@@ -145,7 +195,7 @@ class ZenohConfig:
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
                 conf.insert_json5("scouting/gossip/enabled", "false")
                 conf.insert_json5("connect/retry", CONNECT_RETRY)
-            if self.listen:
+            if self.listen is not None:
                 conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
             if self.connect:
                 conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
@@ -165,9 +215,9 @@ CONNECT_RETRY = '{"period_init_ms": 50, "period_max_ms": 500, "period_increase_f
 #: What ``--secure`` does, for every command that takes it.
 SECURE_HELP = (
     "mutual TLS on every link with the certificates in DIR (teleop certs init DIR) and Zenoh "
-    "access control by role (docs/security.md); tcp/ endpoints are read as tls/ (env "
-    f"{ENV_SECURE}). Default: off, plain TCP, where anyone who can reach the ports can command "
-    "the arm"
+    "access control by role (docs/security.md); tcp/ endpoints are read as tls/ (default: off: "
+    "plain TCP, where anyone who can reach the ports can command the arm; env "
+    f"{ENV_SECURE})"
 )
 
 
@@ -177,8 +227,35 @@ def add_secure_flag(parser: argparse.ArgumentParser | argparse._ArgumentGroup,
     parser.add_argument("--secure", type=Path, default=default, metavar="DIR", help=SECURE_HELP)
 
 
+def _endpoint_help(process: str | None, server: str | None) -> tuple[str, str]:
+    """The help of ``--listen`` and ``--connect``: the defaults of :func:`default_endpoints`."""
+    listen, connect = default_endpoints(process, server)
+    tls = "; tls/ under --secure" if process or server else ""
+    if process is not None:
+        listen_default = f"{listen[0]}, loopback only{tls}"
+        connect_default = (
+            f"the other processes', {', '.join(connect)}{tls}; none if --listen is given"
+        )
+    elif server is not None:
+        listen_default = "none: a control client only connects"
+        connect_default = f"the {server}'s, {connect[0]}{tls}"
+    else:
+        listen_default, connect_default = "Zenoh's, tcp/[::]:0", "none"
+    return (
+        f"endpoint to listen on, repeatable (default: {listen_default}; env {ENV_LISTEN}, "
+        "comma-separated)",
+        "endpoint to connect to, repeatable, retried every <= 0.5 s until it answers "
+        f"(default: {connect_default}; env {ENV_CONNECT}, comma-separated)",
+    )
+
+
 def add_zenoh_flags(
-    parser: argparse.ArgumentParser, defaults: bool = True, role: str | None = None
+    parser: argparse.ArgumentParser,
+    defaults: bool = True,
+    role: str | None = None,
+    *,
+    process: str | None = None,
+    server: str | None = None,
 ) -> None:
     """The Zenoh flags every process takes (as in the zenoh-python examples), and ``--secure``.
 
@@ -188,20 +265,28 @@ def add_zenoh_flags(
             only what is given after the action, so the same flags given before it survive.
         role: The certificate ``--secure`` presents by default; None: told by the subcommand
             (:func:`identity_of`).
+        process: The process role whose default endpoints (:func:`default_endpoints`)
+            :func:`zenoh_config_from_args` applies and ``--help`` shows.
+        server: For a control client: the role whose default endpoint it connects to.
     """
 
     def default(value: object) -> object:
         return value if defaults else argparse.SUPPRESS
 
+    # The action's parser overrides these for its own (argparse copies its values over).
+    parser.set_defaults(zenoh_process=process, zenoh_server=server)
+    listen_help, connect_help = _endpoint_help(process, server)
     g = parser.add_argument_group("zenoh")
     g.add_argument("--mode", choices=("peer", "client"), default=default("peer"),
                    help="zenoh mode (default: peer)")  # fmt: skip
     g.add_argument("--listen", action="append", default=default([]), metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")  # fmt: skip
+                   help=listen_help)  # fmt: skip
     g.add_argument("--connect", action="append", default=default([]), metavar="ENDPOINT",
-                   help="endpoint to connect to (repeatable)")  # fmt: skip
+                   help=connect_help)  # fmt: skip
     g.add_argument("--config", dest="zenoh_config", default=default(None), metavar="FILE",
-                   help=f"zenoh JSON5 config file (env {ENV_CONFIG})")  # fmt: skip
+                   help="zenoh JSON5 config file instead of the built-in settings and "
+                   "default endpoints; --listen, --connect and --cfg still apply "
+                   f"(default: none; env {ENV_CONFIG})")  # fmt: skip
     g.add_argument("--cfg", action="append", default=default([]), metavar="KEY:VALUE",
                    help="override one zenoh config key, JSON5 value (repeatable)")  # fmt: skip
     g.add_argument("--prefix", default=default(DEFAULT_PREFIX),
@@ -220,14 +305,23 @@ QUERY_TIMEOUT_S = 2.0
 def add_query_flags(parser: argparse.ArgumentParser, server: str) -> None:
     """A control client's flags (``teleop plant status``, ``teleop link set``, ...): ``--timeout``
     and the Zenoh flags, without defaults so that those given before the action survive
-    (argparse copies every default of the action's parser over the values parsed before it)."""
-    help = f"wait this long for {server} [s] (default: {QUERY_TIMEOUT_S:g})"
+    (argparse copies every default of the action's parser over the values parsed before it).
+
+    Args:
+        server: The role it asks ("plant", "link"); without ``--connect`` it connects to that
+            role's default endpoint.
+    """
+    help = f"wait this long for the {server} [s] (default: {QUERY_TIMEOUT_S:g})"
     parser.add_argument("--timeout", type=float, default=QUERY_TIMEOUT_S, metavar="S", help=help)
-    add_zenoh_flags(parser, defaults=False)
+    add_zenoh_flags(parser, defaults=False, server=server)
 
 
-def _split_env(name: str) -> tuple[str, ...]:
-    value = os.environ.get(name, "")
+def _env_endpoints(name: str) -> tuple[str, ...] | None:
+    """The comma-separated endpoints of variable ``name``; () if it is set but empty; None if
+    it is not set."""
+    value = os.environ.get(name)
+    if value is None:
+        return None
     return tuple(x.strip() for x in value.split(",") if x.strip())
 
 
@@ -259,20 +353,98 @@ def security_from_args(args: argparse.Namespace) -> Security | None:
 
 
 def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
-    """Build a ZenohConfig from the shared flags, with the TELEOP_ZENOH_* environment as default."""
+    """Build a ZenohConfig from the shared flags.
+
+    Endpoints: ``--listen`` / ``--connect`` if given, else ``TELEOP_ZENOH_LISTEN`` /
+    ``TELEOP_ZENOH_CONNECT`` if set (empty: none), else the config file's (``--config``,
+    ``TELEOP_ZENOH_CONFIG``), else :func:`default_endpoints` of the process or the control
+    client that added the flags (``tls/`` under ``--secure``). A process told where to listen
+    is off the default layout (``teleop demo --base-port``, the tests' free ports): it connects
+    only where it is told, never to the default endpoints of the others.
+    """
     overrides = []
     for item in args.cfg:
         key, sep, value = item.partition(":")
         if not sep or not key:
             raise ConfigError("--cfg", item, "must be KEY:VALUE with a JSON5 value")
         overrides.append((key, value))
+    secure = security_from_args(args)
+    config_file = args.zenoh_config or os.environ.get(ENV_CONFIG) or None
+    listen = tuple(args.listen) or _env_endpoints(ENV_LISTEN)
+    connect = tuple(args.connect) or _env_endpoints(ENV_CONNECT)
+    if config_file is None:
+        process = getattr(args, "zenoh_process", None)
+        server = getattr(args, "zenoh_server", None)
+        default_listen, default_connect = default_endpoints(process, server, secure is not None)
+        if process is not None and listen is not None:
+            default_connect = ()  # placed off the default layout: it connects where told only
+        listen = default_listen if listen is None else listen
+        connect = default_connect if connect is None else connect
     return ZenohConfig(
         mode=args.mode,
-        listen=tuple(args.listen) or _split_env(ENV_LISTEN),
-        connect=tuple(args.connect) or _split_env(ENV_CONNECT),
-        config_file=args.zenoh_config or os.environ.get(ENV_CONFIG) or None,
+        listen=listen,
+        connect=connect or (),
+        config_file=config_file,
         overrides=tuple(overrides),
-        secure=security_from_args(args),
+        secure=secure,
+    )
+
+
+def session_endpoints(config: ZenohConfig) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The endpoints a session of ``config`` listens on and connects to, as Zenoh gets them: a
+    config file's, after ``--cfg``, ``tls/`` under ``--secure``.
+
+    Raises:
+        TeleopError: as :meth:`ZenohConfig.to_zenoh`.
+    """
+    conf = config.to_zenoh()
+    mode = json.loads(conf.get_json("mode")) or "peer"
+
+    def of(which: str) -> tuple[str, ...]:
+        eps = json.loads(conf.get_json(f"{which}/endpoints"))
+        return tuple(eps.get(mode, ()) if isinstance(eps, dict) else eps)
+
+    return of("listen"), of("connect")
+
+
+def start_line(name: str, config: ZenohConfig, prefix: str) -> str:
+    """What a process says once its session is open: ``teleop plant: listening on
+    tcp/127.0.0.1:7447; connecting to tcp/127.0.0.1:7448, ...; prefix teleop/baxter``."""
+    listen, connect = session_endpoints(config)
+    return (
+        f"{name}: listening on {', '.join(listen) or 'nothing'}; connecting to "
+        f"{', '.join(connect) or 'nothing'}; prefix {prefix}"
+    )
+
+
+def say_started(name: str, config: ZenohConfig, prefix: str) -> None:
+    """Print :func:`start_line` on stderr."""
+    print(start_line(name, config, prefix), file=sys.stderr, flush=True)
+
+
+#: Zenoh's error when a listener cannot bind (TCP: "... bound to tcp/H:P: [H:P: why]", TLS:
+#: "... on H:P: H:P: why"; both end in "(os error N)").
+_LISTENER_ERROR = re.compile(
+    r"Can not create a new (?P<proto>\w+) listener (?:bound to|on) (?P<endpoint>\S+?): "
+    r"\[?(?P<why>.*?)\]?$"
+)
+
+
+def _open_error(text: str) -> str:
+    """A Zenoh open error as one line; a listener that cannot bind says which endpoint and how to
+    choose another."""
+    line = zenoh_error_line(text) if text.strip() else "unknown error"
+    m = _LISTENER_ERROR.search(line)
+    if m is None:
+        return f"cannot open zenoh session: {line}"
+    endpoint = m["endpoint"]
+    if "/" not in endpoint:
+        endpoint = f"{m['proto'].lower()}/{endpoint}"
+    why = re.sub(r"^\S+:\d+: | \(os error \d+\)$", "", m["why"].strip())
+    why = why[:1].lower() + why[1:]
+    return (
+        f"cannot listen on {endpoint}: {why}; choose another endpoint with --listen "
+        f"ENDPOINT (or {ENV_LISTEN})"
     )
 
 
@@ -289,8 +461,7 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
     try:
         return zenoh.open(config.to_zenoh())
     except zenoh.ZError as exc:
-        line = zenoh_error_line(str(exc)) if str(exc).strip() else type(exc).__name__
-        raise TeleopError(f"cannot open zenoh session: {line}") from None
+        raise TeleopError(_open_error(str(exc))) from None
 
 
 def wait_for_liveliness(

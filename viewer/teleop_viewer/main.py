@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=DESCRIPTION,
     )
     add_viewer_flags(p)
-    add_zenoh_flags(p)
+    add_zenoh_flags(p, process="viewer")
     p.set_defaults(func=run_command)
 
 
@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = OneLineParser(prog="python -m teleop_viewer", description=DESCRIPTION)
     add_viewer_flags(parser)
-    add_zenoh_flags(parser)
+    add_zenoh_flags(parser, process="viewer")
     args = parser.parse_args(argv)
     return run_reporting_errors(parser.prog, run_command, args)
 
@@ -118,7 +118,7 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
     from teleop.recording.blueprint import dashboard
     from teleop.recording.streams import DEFAULT_APP_ID, close_stream, has_display, open_stream
     from teleop.robot import ARM_JOINTS, load_arm
-    from teleop.transport.zenoh_io import open_session
+    from teleop.transport.zenoh_io import open_session, start_line
     from teleop_viewer.loop import run_loop
     from teleop_viewer.sink import ViewerSink
     from teleop_viewer.subscription import liveliness_token, ring_subscription
@@ -160,6 +160,8 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
                 ring_subscription(session, keys.all, config.loop.queue_capacity, clock) as inbox,
                 liveliness_token(session, keys.viewer_alive),
             ):
+                print(start_line("teleop viewer", zenoh_config, keys.prefix), file=sys.stderr,
+                      flush=True)  # fmt: skip
                 say(f"recording {keys.all} ({config.clock} clock) to {save_path}")
                 run_loop(inbox, sink, config.loop, clock)
         except KeyboardInterrupt:
