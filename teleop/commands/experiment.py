@@ -5,19 +5,32 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from teleop.errors import TeleopError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
+from teleop.settings.flags import add_flags, build, flag
 
 #: A run whose plant was in HOLD for more than this share of the time commands were coming is
 #: not a valid experiment: the controller was not driving the arm. ``--allow-hold`` accepts it.
 HOLD_LIMIT = 0.03
 
+
+@dataclass(frozen=True)
+class ExperimentOptions:
+    """``teleop experiment``'s own flags (the scenario's are :mod:`teleop.experiment.flags`)."""
+
+    out: Path | None = flag(None, metavar="DIR", help="write each run's folder under DIR")
+    recording: bool = flag(True, help="write recording.rrd")
+    figures: bool = flag(True, help="write the PNG figures")
+    json: bool = flag(False, help="print the metrics as JSON lines")
+
+
 VERDICT_HELP = (
     "A diverged run is a valid result of an experiment (exit 0; its summary says diverged=True). "
-    f"A run whose plant held (HOLD) for more than {HOLD_LIMIT:.0%}% of the time commands were "
+    f"A run whose plant held (HOLD) for more than {HOLD_LIMIT:.0%} of the time commands were "
     "coming, or that applied no command, is not a valid experiment: its outputs are written, "
     "then the command exits 2, unless --allow-hold."
 )
@@ -34,12 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "paper-fixed (no adaptation, D=0.9, D̂0 in 0.9/0.85/0.8/0.78). " + VERDICT_HELP,
     )
     add_scenario_flags(p)
-    p.add_argument(
-        "--out", type=Path, help="write each run's folder under DIR (default: none, no files)"
-    )
-    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--json", action="store_true", help="print the metrics as JSON lines")
+    add_flags(p, ExperimentOptions)
     add_allow_hold(p)
     p.set_defaults(func=run_command)
 
@@ -79,6 +87,7 @@ def run_command(args: argparse.Namespace) -> int:
     from teleop.loop.plant import check_physics_rate
     from teleop.robot import load_arm
 
+    opts = build(ExperimentOptions, args)
     scenarios = scenarios_from_args(args)
     for s in scenarios:
         check_physics_rate(s.plant.physics_rate_hz)
@@ -99,31 +108,31 @@ def run_command(args: argparse.Namespace) -> int:
         )
         if (why := invalid_reason(metrics, args.allow_hold)) is not None:
             invalid.append(f"{s.name}: {why}")
-        if args.out is not None:
+        if opts.out is not None:
             write_run(
-                args.out / s.name,
+                opts.out / s.name,
                 result,
                 metrics,
                 arm,
-                recording=not args.no_recording,
-                figures=not args.no_figures,
+                recording=opts.recording,
+                figures=opts.figures,
             )
         results.append((s, result, metrics))
-        if args.json:
+        if opts.json:
             print(json.dumps({"name": s.name, **metrics}), flush=True)
         else:
             print(summary_line(s.name, metrics), flush=True)
-    if args.out is not None and len(results) > 1 and not args.no_figures:
+    if opts.out is not None and len(results) > 1 and opts.figures:
         from teleop.experiment.figures import write_comparison_figures
 
         labelled = [(f"D̂0 = {s.controller.initial_estimate_s:g} s", r.trace) for s, r, _ in results]
-        folder = args.out / f"{args.preset or 'custom'}-comparison"
+        folder = opts.out / f"{args.preset or 'custom'}-comparison"
         folder.mkdir(parents=True, exist_ok=True)
         write_comparison_figures(
             labelled, folder, effort_limit_Nm=arm.effort_limit_Nm, title=args.preset or "runs"
         )
-    if args.out is not None:
-        print(f"outputs written under {args.out}/", file=sys.stderr)
+    if opts.out is not None:
+        print(f"outputs written under {opts.out}/", file=sys.stderr)
     if invalid:
         raise TeleopError("; ".join(invalid))
     return 0
