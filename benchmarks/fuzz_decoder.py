@@ -96,6 +96,7 @@ from teleop.messages import (
     LinkControl,
     LinkTelemetry,
     Message,
+    NoCommand,
     PlantControl,
     PlantModel,
     PlantStatus,
@@ -413,6 +414,8 @@ def random_message(
         return LinkControl(**head, op=_pick(rng, LINK_OPS), settings=settings)
     if cls is PlantControl:
         return PlantControl(**head, op=_pick(rng, PLANT_OPS))
+    if cls is NoCommand:
+        return NoCommand(**head)
     if cls is PlantStatus:
         if big:
             reason = _pick(rng, ("\U0001f600", "é", "a")) * fl.MAX_TEXT_LEN

@@ -33,6 +33,7 @@ from teleop.messages import (
     Keys,
     LinkControl,
     LinkTelemetry,
+    NoCommand,
     PlantControl,
     PlantStatus,
     TorqueCommand,
@@ -342,6 +343,8 @@ def _largest(cls: type) -> object:
                    chosen_delay_s=1e300, realized_delay_s=1e300)  # fmt: skip
     if cls is PlantControl:
         return cls(**head, op="status")
+    if cls is NoCommand:
+        return cls(**head)
     if cls is PlantStatus:
         counts = dict.fromkeys(PlantStatus.COUNTERS, big)
         return cls(**head, mode="STOPPED", hold_reason="\U0001f600" * 256, **counts,
@@ -353,8 +356,8 @@ CAPPED = [cls for cls in MESSAGE_TYPES if cls.MAX_BYTES < MAX_PAYLOAD_BYTES]
 
 
 def test_the_capped_types_are_the_fixed_size_ones():
-    fixed = {"torque_command", "joint_state", "controller_telemetry", "link_telemetry",
-             "plant_control", "plant_status"}  # fmt: skip
+    fixed = {"torque_command", "no_command", "joint_state", "controller_telemetry",
+             "link_telemetry", "plant_control", "plant_status"}  # fmt: skip
     assert {c.TYPE for c in CAPPED} == fixed
 
 

@@ -64,6 +64,8 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
         return LinkControl(**head, op="set", settings={**settings, "profile": [0.1, 0.2, 1]})
     if cls is PlantControl:
         return PlantControl(**head, op="rearm")
+    if cls is tm.NoCommand:
+        return tm.NoCommand(**head)
     if cls is PlantStatus:
         counters = dict(
             received=11, applied=8, stale=1, out_of_order=1, invalid=0, held=0, future=1, clamped=3

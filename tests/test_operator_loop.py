@@ -18,6 +18,7 @@ from teleop.messages import (
     ControllerTelemetry,
     JointState,
     Keys,
+    NoCommand,
     PlantStatus,
     StateBatch,
     TorqueCommand,
@@ -41,6 +42,7 @@ class Bench:
         self.node = OperatorNode(arm, trajectory, config, KEYS, self.bus, self.clock)
         self.inbox = self.bus.subscribe([KEYS.state_lockstep, KEYS.plant_status])
         self.commands = self.bus.subscribe([KEYS.command_raw])
+        self.no_commands: list[NoCommand] = []
         self.telemetry = self.bus.subscribe([KEYS.controller_telemetry])
 
     def batch(self, k: int, states: tuple[bytes, ...] = (), t_s: float | None = None) -> None:
@@ -65,9 +67,14 @@ class Bench:
             self.node.on_sample(sample)
 
     def new_commands(self) -> list[TorqueCommand]:
+        """The TorqueCommands published since the last call (NoCommands counted apart)."""
         out = []
         while (s := self.commands.get_nowait()) is not None:
-            out.append(decode(s.payload, expected=TorqueCommand))
+            msg = decode(s.payload)
+            if isinstance(msg, NoCommand):
+                self.no_commands.append(msg)
+            else:
+                out.append(decode(s.payload, expected=TorqueCommand))
         return out
 
     def new_telemetry(self) -> list[ControllerTelemetry]:
@@ -264,9 +271,9 @@ def feed(bench: Bench, k: int, states: tuple[bytes, ...], clock: ClockMode) -> N
 def test_while_the_plant_holds_the_delay_estimate_stays(arm, source, clock):
     """The same states to two operators; one learns the plant holds for ticks 20..59 (from a
     PlantStatus, its states delayed; or from the states' mode), then is re-armed (INIT). The
-    other never holds: its D̂ moves on. In realtime the one that holds sends no command
-    meanwhile (only telemetry); in lockstep it answers each tick (the protocol's one command per
-    tick), D̂ frozen."""
+    other never holds: its D̂ moves on. The one that holds sends no command meanwhile (only
+    telemetry); in lockstep it answers each tick with a NoCommand (the protocol's one answer per
+    tick)."""
     config = OperatorLoopConfig(duration_s=2.0, clock=clock)
     held, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
     hold, rearm, n = 20, 60, 100
@@ -293,13 +300,16 @@ def test_while_the_plant_holds_the_delay_estimate_stays(arm, source, clock):
     assert abs(d_twin[rearm - 1] - d_twin[hold - 1]) > 0.1  # ... while the twin's moved on
     assert d_held[-1] != d_held[rearm - 1]  # and it adapts again after the re-arm
     cmds, tele = held.new_commands(), held.new_telemetry()
-    if clock is ClockMode.REALTIME:  # no command, no trace row while held
-        ticked = list(range(rearm, n))
-        assert node.stats.ticks == n - (rearm - hold)
-        assert all(not m.tau_cmd.any() for m in tele[: rearm - hold])  # nothing commanded
-    else:  # one command per tick, D̂ frozen
-        ticked = list(range(hold, n))
-        assert node.stats.ticks == n
+    # no command, no trace row while held; in lockstep a NoCommand answers each of those ticks
+    ticked = list(range(rearm, n))
+    assert node.stats.ticks == n - (rearm - hold)
+    assert all(not m.tau_cmd.any() for m in tele[: rearm - hold])  # nothing commanded
+    idle = held.no_commands
+    if clock is ClockMode.REALTIME:
+        assert idle == []
+    else:
+        assert [m.seq for m in idle] == list(range(rearm - hold))
+        assert [m.t_s for m in idle] == [k / RATE_HZ for k in range(hold, rearm)]
     assert [c.seq for c in cmds] == list(range(hold, hold + len(ticked)))  # no gap in seq
     assert [c.t_s for c in cmds] == [k / RATE_HZ for k in ticked]
     assert len(node.recorder.trace().t_s) == node.stats.ticks
@@ -321,7 +331,8 @@ def test_a_late_state_from_before_a_rearm_does_not_bring_the_hold_back(arm):
     b.status("INIT")
     b.batch(8, (joint_state(7, Q0, mode="HOLD"),))  # stamped 0.07 s, before the re-arm
     assert not b.node.plant_holds and b.node.stats.hold_ticks == 1
-    assert [c.state_seq for c in b.new_commands()] == [0, 0, 7]  # lockstep answers tick 5 too
+    assert [c.state_seq for c in b.new_commands()] == [0, 7]
+    assert [m.t_s for m in b.no_commands] == [0.05]  # lockstep answers tick 5, with no command
 
 
 def test_compute_without_adapting_keeps_the_estimate_and_the_default_is_the_paper_law(arm):

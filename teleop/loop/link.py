@@ -46,6 +46,7 @@ from teleop.messages import (
     Keys,
     LinkControl,
     LinkTelemetry,
+    NoCommand,
     StateBatch,
     TorqueCommand,
     decode,
@@ -190,6 +191,7 @@ class LinkNode:
         self._reply_seq = 0
         self._operator_started = False  # lockstep: a state has reached the operator
         self._awaiting: tuple[int, float] | None = None  # lockstep: (tick, t_k) of the command
+        self.no_command_ticks = 0  # lockstep: ticks the operator answered with a NoCommand
 
     # -- realtime --------------------------------------------------------------------------------
 
@@ -267,7 +269,9 @@ class LinkNode:
 
     def _lockstep_command(self, payload: bytes) -> None:
         try:
-            cmd = decode(payload, expected=TorqueCommand)
+            cmd = decode(payload)
+            if not isinstance(cmd, TorqueCommand | NoCommand):
+                raise DecodeError(f"a {cmd.TYPE}, not a torque_command or no_command")
         except DecodeError as e:
             self.stats[COMMAND].undecodable += 1
             raise TeleopError(f"lockstep: undecodable command on cmd/raw ({e})") from None
@@ -277,6 +281,10 @@ class LinkNode:
         if abs(cmd.t_s - t_k) > 1e-9:
             raise TeleopError(f"lockstep: command seq={cmd.seq} stamped {cmd.t_s}, tick {t_k}")
         self._awaiting = None
+        if isinstance(cmd, NoCommand):  # the operator sends nothing this tick (the plant holds)
+            self.no_command_ticks += 1
+            self._command_batch(k, t_k)
+            return
         try:
             self._submit(COMMAND, payload, cmd.t_s, cmd.seq)
         except ValueError as e:
@@ -445,6 +453,7 @@ class LinkNode:
             "settings": settings_of(self.models[COMMAND].config),
             "state_settings": settings_of(self.models[STATE].config),
             "changes": self.changes,
+            "no_command_ticks": self.no_command_ticks,
             "channels": channels,
         }
 

@@ -6,9 +6,10 @@ Tick k (t_k = k / rate):
 2. the link submits it to the state path at t_k and publishes ``StateBatch(seq=k, t_s=t_k)``
    on ``state/lockstep`` with every state released by t_k (with no impairment: this one);
 3. the operator, once it holds a state, answers with one TorqueCommand stamped t_k on
-   ``cmd/raw``, computed from the newest state it holds (before its first state it does not
-   answer, and the link goes on at once);
-4. the link submits the command at t_k and publishes ``CommandBatch(seq=k)`` on
+   ``cmd/raw``, computed from the newest state it holds, or, while the plant holds, with a
+   NoCommand stamped t_k (before its first state it does not answer, and the link goes on at
+   once);
+4. the link submits the command (not a NoCommand) at t_k and publishes ``CommandBatch(seq=k)`` on
    ``cmd/lockstep`` with every command released in [t_k, t_k+1), each with its release time;
 5. the plant integrates [t_k, t_k+1) applying each command at its release time; tick k+1.
 

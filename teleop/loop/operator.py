@@ -25,10 +25,11 @@ PlantStatus messages received says; at equal plant times a PlantStatus wins, the
 it after the state of that instant), the controller is not called: D̂ stays where it was when the
 plant began to hold. Such a tick is counted in ``hold_ticks``. In realtime it sends no command
 (the gate would only count it ``held``) and records no trace row; its ControllerTelemetry shows
-D̂ as last published and a zero ``tau_cmd``. In lockstep the protocol needs one command per tick
-(:mod:`teleop.loop.lockstep`, step 3): the tick is answered with the gravity-holding torque at the
-measured pose, G(q), which the gate counts ``held``; the ones still in flight when the plant is
-re-armed reach the arm and ask it to stay where it is, as the re-entry assumes.
+D̂ as last published and a zero ``tau_cmd``. In lockstep the protocol needs one answer per tick
+(:mod:`teleop.loop.lockstep`, step 3): the tick is answered with a NoCommand, which the link
+passes on as no command, so nothing reaches the gate during a hold in either clock; after a
+re-arm the plant holds in INIT until the first command of the re-entry arrives, as the re-entry
+assumes.
 
 Re-entry: on the first tick on which the plant no longer holds after the operator saw it hold
 (HOLD → INIT or ACTIVE), the controller restarts from the arm's current state the way a run
@@ -81,6 +82,7 @@ from teleop.messages import (
     ControllerTelemetry,
     JointState,
     Keys,
+    NoCommand,
     PlantStatus,
     StateBatch,
     TorqueCommand,
@@ -230,6 +232,7 @@ class OperatorNode:
         self.duration_s = self._duration_s()
         self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
         self._seq = 0  # of the next command
+        self._no_command_seq = 0  # of the next NoCommand (lockstep hold ticks)
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
 
@@ -333,13 +336,12 @@ class OperatorNode:
             if self.config.clock is ClockMode.REALTIME:
                 self._skip_hold_tick(t_s, state)
                 return
-            if reenter:  # lockstep: answer with the torque that holds the measured pose
-                c0 = self.stopwatch()
-                tau = np.clip(gravity_hold(self.arm, state.q), -self.arm.effort_limit_Nm,
-                              self.arm.effort_limit_Nm)  # fmt: skip
-                x = np.concatenate((state.q, state.qd))
-                out = ControlOutput(tau, tau, self._delay_estimate_s, 0.0, x)
-                self._send(t_s, state, out, self.stopwatch() - c0, sent_at_s)
+            if reenter:  # lockstep: the tick is answered, with no command
+                sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
+                idle = NoCommand(seq=self._no_command_seq, t_s=sent_at, wall_s=self.clock.wall_s())
+                self.transport.publish(self.keys.command_raw, encode(idle))
+                self._no_command_seq += 1
+                self._skip_hold_tick(t_s, state)
                 return
         elif reenter and self._hold_seen:
             self._reenter(t_s, state)
@@ -427,9 +429,9 @@ class OperatorNode:
         self._telemetry_seq += 1
 
     def _skip_hold_tick(self, t_s: float, state: JointState) -> None:
-        """Realtime, the plant holding: no command; the built-in controller sees the state
-        without adapting; telemetry with D̂ as it stands and a zero ``tau_cmd`` (nothing
-        commanded), so that a viewer sees the operator waiting; no trace row."""
+        """The plant holding: no command; telemetry with D̂ as it stands and a zero ``tau_cmd``
+        (nothing commanded), so that a viewer sees the operator waiting; no trace row. (With
+        ``reenter=False`` the built-in controller sees the state without adapting.)"""
         c0 = self.stopwatch()
         d_hat = self._delay_estimate_s
         ctrl = self.controller

@@ -246,6 +246,16 @@ class LinkControl(Message):
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
+class NoCommand(Message):
+    """Lockstep: the operator's answer to a tick on which it sends no command (operator -> link
+    on ``cmd/raw``), because the plant holds and the gate would only hold one. ``t_s`` is the
+    tick's time; ``seq`` counts these answers. The link goes on to the tick's CommandBatch."""
+
+    TYPE: ClassVar[str] = "no_command"
+    MAX_BYTES: ClassVar[int] = 128
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
 class PlantControl(Message):
     """A request to the plant's queryable.
 
@@ -501,6 +511,7 @@ class StateBatch(Message):
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState,
     TorqueCommand,
+    NoCommand,
     ControllerTelemetry,
     LinkTelemetry,
     LinkControl,
