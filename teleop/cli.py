@@ -28,19 +28,31 @@ class SubcommandLoadError(TeleopError):
     """A subcommand's package is installed but cannot be imported (a broken install)."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: The library's own subcommands: name -> the module whose ``register`` adds it.
+LIBRARY_COMMANDS = {
+    "experiment": "teleop.commands.experiment",
+    "review": "teleop.commands.review",
+    "certs": "teleop.commands.certs",
+    "sweep": "teleop.commands.sweep",
+    "demo": "teleop.commands.demo",
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The root parser: the library's commands, then every registered process subcommand.
 
     The process packages (plant, link, operator, viewer) are found through the
     ``teleop.commands`` entry points, so the library never imports them.
 
+    Args:
+        only: Register this subcommand alone, if it is one (a process then imports only what
+            its own command needs); None or an unknown name: all of them.
+
     Raises:
         SubcommandLoadError: a registered subcommand does not import.
     """
+    import importlib
     from importlib.metadata import entry_points
-
-    from teleop.commands import certs, demo, experiment, review
-    from teleop.commands import sweep as sweep_command
 
     parser = OneLineParser(
         prog="teleop",
@@ -48,18 +60,21 @@ def build_parser() -> argparse.ArgumentParser:
         "7-DOF Baxter arm.",
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    experiment.register(sub)
-    review.register(sub)
-    certs.register(sub)
-    for ep in sorted(entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
+    processes = {ep.name: ep for ep in entry_points(group=COMMANDS_GROUP)}
+    names = [*LIBRARY_COMMANDS][:3] + sorted(processes) + [*LIBRARY_COMMANDS][3:]  # help order
+    if only in LIBRARY_COMMANDS or only in processes:
+        names = [only]
+    for name in names:
+        if name in LIBRARY_COMMANDS:
+            importlib.import_module(LIBRARY_COMMANDS[name]).register(sub)
+            continue
+        ep = processes[name]
         try:
             register = ep.load()
         except ImportError as exc:
             msg = f"subcommand {ep.name!r} ({ep.value}) does not load: {exc}"
             raise SubcommandLoadError(msg) from None
         register(sub)
-    sweep_command.register(sub)
-    demo.register(sub)
     return parser
 
 
@@ -86,8 +101,9 @@ def run_reporting_errors(prog: str, func: Callable[[argparse.Namespace], object]
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``teleop`` command line; returns the exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        parser = build_parser()
+        parser = build_parser(argv[0] if argv else None)
     except SubcommandLoadError as exc:
         print(f"teleop: error: {exc}", file=sys.stderr)
         return 1

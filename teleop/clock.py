@@ -13,6 +13,10 @@ import enum
 import time
 from typing import Protocol
 
+DEFAULT_RATE_HZ = 100.0
+"""The command rate of the paper's experiments, in [Hz]: the controller's, the plant's state rate
+and the lockstep tick rate all default to it."""
+
 
 class ClockMode(enum.StrEnum):
     """How a run's processes keep time."""

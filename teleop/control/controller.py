@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from teleop.clock import DEFAULT_RATE_HZ
 from teleop.control.estimator import (
     EstimatorConfig,
     normalized_gradient_step,
@@ -45,10 +46,6 @@ from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
 from teleop.settings.flags import flag
 from teleop.trajectory import JointTrajectory
-
-DEFAULT_RATE_HZ = 100.0
-"""The command rate of the paper's experiments, in [Hz]: the controller's, the plant's state rate
-and the lockstep tick rate all default to it."""
 
 
 class ControllerMode(enum.StrEnum):

@@ -33,8 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from teleop.clock import Clock, ClockMode
-from teleop.control.controller import DEFAULT_RATE_HZ
+from teleop.clock import DEFAULT_RATE_HZ, Clock, ClockMode
 from teleop.control.history import BREAKPOINT_TOL_S
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.link import LinkConfig, LinkModel

@@ -25,8 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop.clock import Clock, ClockMode
-from teleop.control.controller import DEFAULT_RATE_HZ
+from teleop.clock import DEFAULT_RATE_HZ, Clock, ClockMode
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.loop.lockstep import LOCKSTEP_TIMEOUT_S, serve_lockstep, tick_count
 from teleop.messages import (
