@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from inproc import teleop as here
 
 from teleop.trace import RunTrace
 
@@ -47,17 +48,17 @@ def test_console_script_is_installed():
 
 
 def test_every_subcommand_has_help():
-    top = teleop("--help")
+    top = here("--help")
     assert top.returncode == 0
     for sub in ("experiment", "plant", "link", "operator", "viewer", "demo"):
         assert sub in top.stdout, sub  # the process packages register through entry points
-        out = teleop(sub, "--help")
+        out = here(sub, "--help")
         assert out.returncode == 0, (sub, out.stderr)
         assert "usage" in out.stdout
 
 
 def test_experiment_help_names_the_scenario_flags():
-    out = teleop("experiment", "--help")
+    out = here("experiment", "--help")
     assert out.returncode == 0, out.stderr
     text = " ".join(out.stdout.split())
     for needle in ("--controller", "adaptive", "fixed", "none", "--link-set", "--state-link-set",
@@ -93,7 +94,7 @@ def test_experiment_help_names_the_scenario_flags():
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(args, fragment):
-    out = teleop("experiment", *args, "--no-recording", "--no-figures", "--duration", "0.2")
+    out = here("experiment", *args, "--no-recording", "--no-figures", "--duration", "0.2")
     assert out.returncode == 2, out
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1, out.stderr
@@ -117,7 +118,7 @@ def write_waypoints(path, rows, durations=1.5):
 )  # fmt: skip
 def test_bad_waypoint_files_are_one_line(tmp_path, rows, fragment):
     p = write_waypoints(tmp_path / "w.json", rows)
-    out = teleop("experiment", "--waypoints", str(p), "--no-recording", "--no-figures")
+    out = here("experiment", "--waypoints", str(p), "--no-recording", "--no-figures")
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1 and fragment in out.stderr
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from inproc import teleop as here
 
 from teleop.control.controller import ControllerMode
 from teleop.errors import ConfigError
@@ -327,8 +328,9 @@ def test_keep_and_rerun_write_the_run_folder_with_the_same_metrics(tmp_path):
         (["--keep-runs", "sometimes"], "--keep-runs"),
     ],
 )
-def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
-    r = teleop("sweep", *args, "--out", str(tmp_path / "s"), cwd=tmp_path)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    r = here("sweep", *args, "--out", str(tmp_path / "s"))
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr

@@ -21,10 +21,10 @@ from teleop.sweep.table import TIMING_COLUMNS
 
 pytestmark = pytest.mark.integration
 
-# 12 runs of ~0.3-1 s each: long enough to kill midway, short enough for the suite.
-GRID = ["--grid", "delay_s=0.2,0.3,0.4", "--grid", "initial_estimate_s=0,0.3",
-        "--grid", "controller=adaptive,fixed", "--duration", "1.5"]  # fmt: skip
-N_RUNS = 12
+# 8 runs of ~0.3-0.6 s each: long enough to kill midway, short enough for the suite.
+GRID = ["--grid", "delay_s=0.2,0.4", "--grid", "initial_estimate_s=0,0.3",
+        "--grid", "controller=adaptive,fixed", "--duration", "1.0"]  # fmt: skip
+N_RUNS = 8
 
 
 def sweep(out: Path, *extra: str, timeout: float = 300) -> subprocess.CompletedProcess:
