@@ -4,7 +4,9 @@ Plant, link and operator run as processes (``tests/testbed.py``), a watcher sess
 them records every JointState the plant publishes (500 Hz here, so that peaks are seen) and
 the operator's telemetry. Faults, in two runs:
 
-* the operator stalled (SIGSTOP for 1 s), then killed (SIGTERM) and restarted;
+* the operator stalled (SIGSTOP for 1 s), then killed (SIGTERM) and restarted: the plant
+  latches HOLD within ``max_gap`` of the last command and holds near the latched pose (within
+  0.05 rad) while the new operator's commands are held;
 * the link killed (SIGTERM) and restarted, then the plant killed (SIGKILL, a crash) and
   restarted.
 
@@ -154,12 +156,22 @@ def test_operator_stalled_then_killed_and_restarted(tmp_path, arm, nominal_tau):
         bed.rearm(0)
         bed.reentry_peaks("operator stalled 1 s", since, arm, nominal_tau)
 
+        seen = len(w.states)
         procs.stop(op1, sig=signal.SIGTERM)  # killed: its stats are written on SIGTERM
-        bed.held()
+        hold = wait_until(lambda: next((s for s in w.states[seen:] if s.mode == "HOLD"), None),
+                          WAIT_S, what="HOLD")  # fmt: skip
+        before = [s for s in w.states if s.seq < hold.seq]
+        first_with_last = next(s for s in before if s.last_cmd_seq == before[-1].last_cmd_seq)
+        # the watchdog latches within max_gap (+ one 2-ms state period) of the last command
+        assert hold.t_s - first_with_last.t_s <= 0.2 + 0.002 + 1e-9
         op2 = bed.operator(3, (0, 1))
         wait_until(lambda: (tmp_path / "operator1.json").exists(), WAIT_S, what="its stats")
         n_tel = len(w.telemetry)
         wait_until(lambda: len(w.telemetry) > n_tel + 20, WAIT_S, what="the new operator")
+        held = [s for s in w.states if s.seq >= hold.seq]
+        assert all(s.mode == "HOLD" for s in held)  # the new operator's commands are held
+        deviation = max(float(np.max(np.abs(s.q - hold.q))) for s in held)
+        assert deviation <= 0.05 - 0.003, deviation  # HOLD stays near the latched pose
         since = len(w.states)
         bed.rearm(0)
         bed.reentry_peaks("operator killed, restarted", since, arm, nominal_tau)

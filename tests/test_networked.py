@@ -3,8 +3,8 @@
 (a) lockstep demos reproduce the in-process experiment bit for bit; (b) a realtime demo
 converges and tracks, and its recording reads back; (c) a runtime delay ramp set with
 ``teleop link set`` is followed by D̂, and a step larger than max_gap sends the plant to HOLD,
-which a re-arm leaves; (d) killing the operator sends the plant to HOLD near the latched pose,
-and a restarted operator resumes after re-arm. Each test takes a block of free ports
+which a re-arm leaves. (Killing and restarting the operator, the link and the plant:
+``test_fault_processes.py``.) Each test takes a block of free ports
 (``tests/ports.py``).
 """
 
@@ -152,50 +152,6 @@ def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
         wait_until(lambda: watcher.plant("status").mode == "ACTIVE", WAIT_S, what="ACTIVE again")
         st = watcher.plant("status")
         assert st.received == st.applied + st.stale + st.out_of_order + st.invalid + st.held
-
-
-def test_d_killing_the_operator_holds_the_arm_and_a_restarted_operator_resumes():
-    port = free_block(TRIO_PORTS)
-    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
-        watcher = Watcher(session)
-        _, _, operator = start_trio(
-            procs,
-            port,
-            0.3,
-            ["--delay", "0.3", "--initial-estimate", "0.3", "--repeat", "2"],
-            plant_args=["--rate", "500"],
-        )
-        # Kill when the commands in flight aim at t + D̂ = 2.1 s: mid-segment, the arm at speed.
-        wait_until(lambda: watcher.telemetry and watcher.telemetry[-1].t_s >= 1.8, WAIT_S,
-                   what="1.8 s of operator time")  # fmt: skip
-        procs.kill(operator)
-        hold = wait_until(
-            lambda: next((s for s in watcher.states if s.mode == "HOLD"), None), WAIT_S, what="HOLD"
-        )
-        before = [s for s in watcher.states if s.seq < hold.seq]
-        last_cmd = before[-1].last_cmd_seq
-        first_with_last = next(s for s in before if s.last_cmd_seq == last_cmd)
-        # HOLD latches within max_gap (+ one 2-ms state period) of the last command applied
-        assert hold.t_s - first_with_last.t_s <= 0.2 + 0.004 + 1e-9
-        assert np.max(np.abs(first_with_last.qd)) > 0.05  # it was moving when commands stopped
-        time.sleep(1.5)
-        after = [s for s in watcher.states if s.seq >= hold.seq]
-        deviation = max(np.max(np.abs(s.q - hold.q)) for s in after)
-        assert deviation <= 0.05 - 0.003, deviation  # 3 mrad: latch-to-first-HOLD-state slack
-        assert watcher.plant("status").mode == "HOLD"
-
-        n_tel = len(watcher.telemetry)
-        procs.start("operator", "--delay", "0.3", "--initial-estimate", "0.3", "--listen",
-                    ep(port + 3), "--connect", ep(port), "--connect", ep(port + 1),
-                    "--connect", ep(port + 9), name="operator2")  # fmt: skip
-        wait_until(lambda: len(watcher.telemetry) > n_tel + 50, WAIT_S, what="restarted operator")
-        assert watcher.plant("status").mode == "HOLD"  # its commands are held until re-arm
-        watcher.plant("rearm")
-        wait_until(lambda: watcher.plant("status").mode == "ACTIVE", WAIT_S, what="ACTIVE")
-        applied = watcher.plant("status").applied
-        time.sleep(1.0)
-        st = watcher.plant("status")
-        assert st.mode == "ACTIVE" and st.applied >= applied + 80
 
 
 def test_f_reordering_link_never_makes_the_plant_apply_out_of_order():
