@@ -256,7 +256,13 @@ def settings(name: str, value: object) -> Mapping[str, SettingValue]:
         ):
             requirement = f"must be an identifier of <= {MAX_SETTING_KEY_LEN} characters"
             raise fail(f"{name} key", key, requirement)
-        result[key] = _setting_value(f"{name}[{key!r}]", item)
+        kind = type(item)  # the common cases, decoded from msgpack, without a call each
+        if (kind is float and math.isfinite(item)) or (
+            kind is int and -SEQ_LIMIT <= item < SEQ_LIMIT
+        ):
+            result[key] = item
+        else:
+            result[key] = _setting_value(f"{name}[{key!r}]", item)
     items = sum(len(v) for v in result.values() if isinstance(v, tuple))
     if items > MAX_SETTING_ITEMS:
         raise fail(name, value, f"must have at most {MAX_SETTING_ITEMS} list items in all")
