@@ -123,19 +123,19 @@ def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
         watcher = Watcher(session)
         start_trio(procs, port, 0.4, ["--delay", "0.4", "--initial-estimate", "0.4",
                                       "--repeat", "3"])  # fmt: skip
-        wait_until(lambda: len(watcher.telemetry) > 200, WAIT_S, what="2 s of operator ticks")
+        wait_until(lambda: len(watcher.telemetry) > 300, WAIT_S, what="3 s of operator ticks")
         link_set = [sys.executable, "-m", "teleop.cli", "link", "set", "ramp_to_s=0.7",
-                    "ramp_duration_s=2", "--connect", ep(port + 1)]  # fmt: skip
+                    "ramp_duration_s=3", "--connect", ep(port + 1)]  # fmt: skip
         out = subprocess.run(link_set, capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
-        ramp_end_wall = time.time() + 2.0
-        wait_until(lambda: time.time() > ramp_end_wall + 2.0, 10, what="ramp end + 2 s")
+        ramp_end_wall = time.time() + 3.0
+        wait_until(lambda: time.time() > ramp_end_wall + 3.0, 10, what="ramp end + 3 s")
         t_check = time.time()
         time.sleep(1.0)  # D̂ must stay within 0.02 s of the new delay from then on
         after = [m.delay_estimate_s for m in watcher.telemetry if m.wall_s >= t_check - 0.05]
         assert after and max(abs(d - 0.7) for d in after) <= 0.02, (min(after), max(after))
         during = [m.delay_estimate_s for m in watcher.telemetry
-                  if ramp_end_wall - 2.0 < m.wall_s < ramp_end_wall]  # fmt: skip
+                  if ramp_end_wall - 3.0 < m.wall_s < ramp_end_wall]  # fmt: skip
         assert max(during) - min(during) > 0.15  # it really followed the ramp, not a jump
 
         # A sudden step up of 0.5 s > max_gap = 0.2 s: no command arrives for 0.5 s -> HOLD.
