@@ -30,10 +30,21 @@ class Child:
     name: str
     popen: subprocess.Popen
     log: Path
+    cpu_s: float = 0.0  # the CPU time it had used when last sampled (:meth:`sample_cpu`)
 
     def alive(self) -> bool:
         """True while it runs."""
         return self.popen.poll() is None
+
+    def sample_cpu(self) -> float:
+        """Read the CPU time (user + system) it has used so far, in [s], from ``/proc``; keep
+        the last reading once it has exited (so sample it shortly before stopping it)."""
+        try:
+            fields = Path(f"/proc/{self.popen.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            self.cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError, IndexError):  # gone, or not Linux
+            pass
+        return self.cpu_s
 
     def log_text(self) -> str:
         """What it printed so far (stdout and stderr interleaved)."""

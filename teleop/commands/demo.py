@@ -114,6 +114,8 @@ def main(args: argparse.Namespace) -> int:
         delay_realized_mean_s=measured,
         operator={k: v for k, v in op.items() if k not in ("command_seq", "state_seq")},
         plant=reports["plant"],
+        run_wall_s=reports["run_wall_s"],
+        cpu_share={r: s / reports["run_wall_s"] for r, s in reports["cpu_s"].items()},
         link={k: v for k, v in link.items() if k != "channels"}
         | {"channels": _without_truth(link.get("channels", {}))},
     )

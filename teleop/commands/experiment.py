@@ -144,8 +144,11 @@ def summary_line(name: str, m: dict[str, Any]) -> str:
     settle_txt = "never" if settle is None else f"{settle:.2f} s"
     d_true = "?" if m["delay_true_s"] is None else f"{m['delay_true_s']:g}"
     hold = ""
+    op = m.get("operator") or {}
+    if op.get("overload_ticks"):  # realtime: ticks on which D̂ froze, the loop out of its period
+        hold = f"overloaded={op['overload_ticks']}/{op.get('ticks')} ticks  "
     if m.get("hold_share") is not None:
-        hold = (f"hold={m['hold_time_s']:.2f} s ({100 * m['hold_share']:.1f}%)  "
+        hold += (f"hold={m['hold_time_s']:.2f} s ({100 * m['hold_share']:.1f}%)  "
                 f"held={m.get('commands_held')}/{m.get('commands_received')}  ")  # fmt: skip
     return (
         f"{name}: D={d_true} s  D̂0={m['delay_initial_s']:g} s  "

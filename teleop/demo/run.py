@@ -75,7 +75,9 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
                             raise TeleopError(
                                 f"the {role} did not come up within {startup_timeout_s:g} s"
                             ) from None
+        cpu0 = {r: c.sample_cpu() for r, c in sup.children.items()}  # plant, link, viewer
         operator = sup.start("operator", specs[-1].args)
+        t_run = time.monotonic()
         realtime = settings.clock is ClockMode.REALTIME
         budget = startup_timeout_s + 20.0 + (3.0 * settings.duration_s if realtime else 600.0)
         deadline = time.monotonic() + budget
@@ -87,7 +89,10 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
                     raise TeleopError(f"the {role} exited early: {sup.children[role].log_tail()}")
             if time.monotonic() > deadline:
                 raise TeleopError(f"the operator did not finish within {budget:.0f} s")
+            for child in sup.children.values():
+                child.sample_cpu()
             time.sleep(POLL_S)
+        run_wall_s = time.monotonic() - t_run
         if operator.popen.returncode != 0:
             raise TeleopError(
                 f"the operator failed (exit {operator.popen.returncode}): {operator.log_tail()}"
@@ -100,6 +105,10 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
     return {
         "exit_codes": codes,
         "elapsed_s": time.monotonic() - t_start,
+        # The CPU each process used while the operator ran (sampled every POLL_S: at most the
+        # last POLL_S missed; the operator's own start-up included), and that wall time, in [s]
+        "cpu_s": {r: c.cpu_s - cpu0.get(r, 0.0) for r, c in sup.children.items()},
+        "run_wall_s": run_wall_s,
         "plant": _read_json(run_dir / "plant_report.json"),
         "link": _read_json(run_dir / "link_report.json"),
         "operator": _read_json(run_dir / "operator_stats.json"),

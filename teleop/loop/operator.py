@@ -98,6 +98,12 @@ from teleop.transport.signals import shielded
 START_TOLERANCE_RAD = 0.01
 """Realtime: a first pose farther than this from the reference's start gets a move to it."""
 
+OVERLOAD_PERIODS = 2.0
+"""Realtime: a tick that comes more than this many periods after the previous one, or after one
+that missed its deadline, is overloaded: D̂ does not adapt on it (the replay would fit the
+delays of a loop that is not keeping its period). Measured on the operator's own clock, so
+another host's clock skew does not enter."""
+
 
 @dataclass(frozen=True)
 class OperatorLoopConfig:
@@ -143,8 +149,12 @@ class OperatorLoopConfig:
 class OperatorStats:
     """Counters of one run.
 
-    ``hold_ticks``: ticks while the plant held, D̂ frozen; in realtime skipped (nothing sent, not
-    in ``ticks``), in lockstep answered (in ``ticks``; see the module's text).
+    ``hold_ticks``: ticks while the plant held, D̂ frozen; skipped (nothing sent, not in
+    ``ticks``; in lockstep answered with a NoCommand).
+    ``overload_ticks``: realtime ticks on which D̂ did not adapt because the loop was not keeping
+    its period (:data:`OVERLOAD_PERIODS`); in ``ticks``.
+    ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
+    operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
     """
 
@@ -154,13 +164,16 @@ class OperatorStats:
     out_of_order_states: int = 0
     deadline_misses: int = 0
     hold_ticks: int = 0
+    overload_ticks: int = 0
     plant_restarts: int = 0
     reentry_times_s: list[float] = field(default_factory=list)
     compute_times_s: list[float] = field(default_factory=list)
+    state_ages_s: list[float] = field(default_factory=list)  # realtime: wall age at each tick
 
     def summary(self) -> dict[str, object]:
         """The counters and the compute-time figures (ms), as plain JSON values."""
         cpu = summary(self.compute_times_s, scale=1e3)
+        age = summary(self.state_ages_s, scale=1e3)
         return {
             "ticks": self.ticks,
             "invalid_states": self.invalid_states,
@@ -168,12 +181,15 @@ class OperatorStats:
             "out_of_order_states": self.out_of_order_states,
             "deadline_misses": self.deadline_misses,
             "hold_ticks": self.hold_ticks,
+            "overload_ticks": self.overload_ticks,
             "plant_restarts": self.plant_restarts,
             "reentries": len(self.reentry_times_s),
             "reentry_times_s": list(self.reentry_times_s),
             "compute_time_p50_ms": cpu["median"],
             "compute_time_p99_ms": cpu["p99"],
             "compute_time_max_ms": cpu["max"],
+            "state_age_p50_ms": age["median"],
+            "state_age_p99_ms": age["p99"],
         }
 
 
@@ -233,6 +249,7 @@ class OperatorNode:
         self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
         self._seq = 0  # of the next command
         self._no_command_seq = 0  # of the next NoCommand (lockstep hold ticks)
+        self._last_tick: tuple[float, float] | None = None  # (time, compute) of the last tick
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
 
@@ -345,6 +362,16 @@ class OperatorNode:
                 return
         elif reenter and self._hold_seen:
             self._reenter(t_s, state)
+        adapt = not holds
+        if self.config.clock is ClockMode.REALTIME:
+            # how old the state is as the tick starts (one host's clock: a statistic only)
+            self.stats.state_ages_s.append(self.clock.wall_s() - state.wall_s)
+            period, last = self.config.controller.period_s, self._last_tick
+            late = last is not None and (last[1] > period or t_s - last[0] > OVERLOAD_PERIODS
+                                         * period)  # fmt: skip
+            if adapt and late:
+                adapt = False
+                self.stats.overload_ticks += 1
         cfg = self.config.controller
         if self.controller is None:
             cls = controller_class(cfg)
@@ -352,8 +379,9 @@ class OperatorNode:
             self._hold_seen = False
         x = np.concatenate((state.q, state.qd))
         c0 = self.stopwatch()
-        out = self._compute(t_s, x, adapt=not holds)
+        out = self._compute(t_s, x, adapt=adapt)
         cpu = self.stopwatch() - c0
+        self._last_tick = (t_s, cpu)
         check_output(out, cfg.label)
         sent_at = self._send(t_s, state, out, cpu, sent_at_s)
         self.controller.commit(sent_at, out.tau_sent)

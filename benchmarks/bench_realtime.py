@@ -1,0 +1,98 @@
+"""The realtime loop at 100 and 200 Hz: ticks, deadlines, CPU per process, the added delay.
+
+Runs ``teleop demo paper-under --rate R --repeat N`` (realtime, all four processes, the viewer
+on) for each rate and prints, from the run's own reports (operator_stats, the link's report,
+metrics.json with each process's CPU sampled from /proc by the demo):
+
+* ticks run of those the scenario has, tick compute time p50 / p99 / max, missed deadlines, the
+  ticks on which D̂ froze because the loop was not keeping its period;
+* the CPU each process used while the operator ran, as a share of one core;
+* the loop's added delay: D̂ at the end − the link's realized mean delay, and the parts measured:
+  the state's age as a tick starts (plant → link → operator, the wait for the tick), the plant's
+  physics quantization (a command waits for the next physics step: half a step on average) and
+  the link's release error (how late its spin-wait releases); the rest is what none of these
+  explains (command transport, scheduling).
+
+Usage::
+
+    python benchmarks/bench_realtime.py [--rates 100,200] [--repeat 5]
+
+The machine is named in the output; its timings are noisy (other work on the same cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PROCESSES = ("plant", "link", "viewer", "operator")
+
+
+def run_demo(rate: float, repeat: int, out: Path, port: int) -> dict:
+    cmd = [sys.executable, "-m", "teleop.cli", "demo", "paper-under", "--rate", repr(rate),
+           "--repeat", str(repeat), "--no-figures", "--out", str(out), "--name", f"r{rate:g}",
+           "--base-port", str(port), "--allow-hold"]  # fmt: skip
+    t0 = time.monotonic()
+    r = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if r.returncode not in (0, 3):
+        sys.exit(f"bench_realtime: the demo at {rate:g} Hz failed: {r.stderr.strip()[-500:]}")
+    metrics = json.loads((out / f"r{rate:g}" / "metrics.json").read_text())
+    metrics["bench_wall_s"] = time.monotonic() - t0
+    return metrics
+
+
+def ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{x * 1e3:.2f}"
+
+
+def report(rate: float, m: dict) -> None:
+    op, link = m["operator"], m["link"]
+    expected = int(round(m["sim_time_s"] * rate)) + 1
+    ticks, misses = op["ticks"], op["deadline_misses"]
+    print(f"\n--- {rate:g} Hz: period {1e3 / rate:.2f} ms, {m['sim_time_s']:.1f} s of scenario, "
+          f"wall {m['run_wall_s']:.1f} s ---")  # fmt: skip
+    print(f"ticks run {ticks} of {expected} ({ticks / expected:.1%}); compute p50 "
+          f"{op['compute_time_p50_ms']:.2f} ms, p99 {op['compute_time_p99_ms']:.2f} ms, max "
+          f"{op['compute_time_max_ms']:.2f} ms; deadlines missed {misses} "
+          f"({misses / max(ticks, 1):.2%}); states skipped {op['skipped_states']}; D̂ frozen "
+          f"on {op.get('overload_ticks', 0)} overloaded ticks")  # fmt: skip
+    shares = m.get("cpu_share", {})
+    print("CPU while the operator ran, share of one core: "
+          + ", ".join(f"{p} {shares.get(p, float('nan')):.0%}" for p in PROCESSES))  # fmt: skip
+    d_hat, realized = m["delay_final_s"], m["delay_realized_mean_s"]
+    added = None if realized is None else d_hat - realized
+    age = op.get("state_age_p50_ms")
+    age_s = None if age is None else age / 1e3
+    quant = 0.5e-3  # half a step of the default 1-kHz physics, which these runs use
+    release = link["channels"]["command"]["release_error_s"]["median"]
+    rest = None if None in (added, age_s, release) else added - age_s - quant - release
+    print(f"added delay D̂ − realized {ms(added)} ms = state age p50 {ms(age_s)} + physics "
+          f"quantization {ms(quant)} + link release error p50 {ms(release)} + rest {ms(rest)} "
+          f"(D̂ {d_hat:.4f} s, realized {realized:.5f} s; settle "
+          f"{m['delay_settle_time_s']} s; hold {m.get('hold_share', 0):.1%})")  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rates", default="100,200", help="control rates [Hz], comma-separated")
+    ap.add_argument("--repeat", type=int, default=5, help="motions per run (6 s each)")
+    ap.add_argument("--base-port", type=int, default=27447, help="first of 4 ports per run")
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
+          f"Python {platform.python_version()}; load average "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
+        for i, rate in enumerate(float(r) for r in args.rates.split(",")):
+            report(rate, run_demo(rate, args.repeat, Path(tmp), args.base_port + 4 * i))
+    print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
