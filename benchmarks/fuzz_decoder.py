@@ -1292,7 +1292,11 @@ def main() -> None:
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"wall time: {wall:.1f} s (generating, checking and decoding)")
     p99 = float(np.percentile(every, 99)) / 1e3
-    print(f"p99 <= {THRESHOLD_US:g} µs: {'yes' if p99 <= THRESHOLD_US else 'no'}")
+    small = flat[by_size <= 2048]
+    p99_small = float(np.percentile(small, 99)) / 1e3 if small.size else float("nan")
+    print(f"p99 <= {THRESHOLD_US:g} µs: all inputs {'yes' if p99 <= THRESHOLD_US else 'no'} "
+          f"({p99:.1f} µs); payloads <= 2 KiB {'yes' if p99_small <= THRESHOLD_US else 'no'} "
+          f"({p99_small:.1f} µs)")  # fmt: skip
 
 
 if __name__ == "__main__":
