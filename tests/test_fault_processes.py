@@ -1,7 +1,7 @@
 """The fault matrix, part 2: processes stalled, killed and restarted, over real Zenoh in realtime.
 
 Plant, link and operator run as processes (``tests/testbed.py``), a watcher session beside
-them records every JointState the plant publishes (500 Hz here, so that peaks are seen) and
+them records every JointState the plant publishes (200 Hz here, so that peaks are seen) and
 the operator's telemetry. Faults, in two runs:
 
 * the operator stalled (SIGSTOP for 1 s), then killed (SIGTERM) and restarted: the plant
@@ -44,6 +44,9 @@ WAIT_S = 60.0  # generous deadline for events on a loaded machine; waits end whe
 DELAY = 0.3
 SCENARIO = ["--delay", str(DELAY), "--initial-estimate", str(DELAY)]
 FATES = ("applied", "stale", "out_of_order", "invalid", "held", "future")
+#: The plant's state rate: twice the command rate, so that every command's torque is seen,
+#: without loading the 2 cores with states the operator skips.
+STATE_RATE_HZ = 200
 PEAKS: dict[str, tuple[float, float]] = {}  # fault -> (max |tau| / bound, max |qd_i| / v_i)
 
 
@@ -71,7 +74,7 @@ class Rig:
     def plant(self, listen: int, connect: tuple[int, ...]):
         name = self._name("plant")
         return self.procs.start(
-            "plant", "--rate", "500", "--max-gap", "0.2",
+            "plant", "--rate", str(STATE_RATE_HZ), "--max-gap", "0.2",
             "--report", str(self.tmp / f"{name}.json"), "--listen", ep(self.port + listen),
             *self._connect(connect), name=name,
         )  # fmt: skip
@@ -116,12 +119,14 @@ class Rig:
         end = len(self.w.states)
         self.running_for(3.0)
         after = self.w.states[since : max(end, len(self.w.states))]
-        tau = max(float(np.max(np.abs(s.tau_applied))) for s in after)
+        peak = max(after, key=lambda s: float(np.max(np.abs(s.tau_applied))))
+        tau = float(np.max(np.abs(peak.tau_applied)))
         speed = max(float(np.max(np.abs(s.qd) / arm.velocity_limit_rad_s)) for s in after)
         PEAKS[fault] = (tau / (1.2 * nominal_tau), speed)
         print(f"{fault}: max |tau| {tau:.1f} N·m (bound {1.2 * nominal_tau:.1f}), "
               f"max |qd_i|/v_i {speed:.3f}")  # fmt: skip
-        assert tau <= 1.2 * nominal_tau, (fault, tau, nominal_tau)
+        where = f"state seq {peak.seq} at {peak.t_s:.3f} s, mode {peak.mode}, of {after[0].seq}.."
+        assert tau <= 1.2 * nominal_tau, (fault, tau, nominal_tau, where, peak.tau_applied)
         assert speed <= 1.0, (fault, speed)
 
 
@@ -162,8 +167,8 @@ def test_operator_stalled_then_killed_and_restarted(tmp_path, arm, nominal_tau):
                           WAIT_S, what="HOLD")  # fmt: skip
         before = [s for s in w.states if s.seq < hold.seq]
         first_with_last = next(s for s in before if s.last_cmd_seq == before[-1].last_cmd_seq)
-        # the watchdog latches within max_gap (+ one 2-ms state period) of the last command
-        assert hold.t_s - first_with_last.t_s <= 0.2 + 0.002 + 1e-9
+        # the watchdog latches within max_gap (+ one state period) of the last command
+        assert hold.t_s - first_with_last.t_s <= 0.2 + 1 / STATE_RATE_HZ + 1e-9
         op2 = bed.operator(3, (0, 1))
         wait_until(lambda: (tmp_path / "operator1.json").exists(), WAIT_S, what="its stats")
         n_tel = len(w.telemetry)
