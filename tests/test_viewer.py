@@ -394,7 +394,8 @@ def test_garbage_is_counted_not_fatal(recorded):
     path = recorded["path"]
     for suffix, payloads in GARBAGE.items():
         assert last(path, f"/viewer/undecodable/{suffix}") == len(payloads)
-    assert "4 undecodable" in recorded["log"]
+    said = [line for line in recorded["log"].splitlines() if "undecodable" in line]
+    assert any("4 undecodable" in line for line in said), said  # its summary line, shown
 
 
 @pytest.mark.integration
