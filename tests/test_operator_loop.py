@@ -365,28 +365,33 @@ def test_compute_without_adapting_keeps_the_estimate_and_the_default_is_the_pape
 
 def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
     """Realtime: a tick more than OVERLOAD_PERIODS after the last, or after one that missed its
-    deadline, does not adapt D̂ (and is counted); the twin that keeps its period adapts."""
+    deadline, does not adapt D̂, nor do the ticks of the replay window β after it (counted);
+    then D̂ adapts again. The twin that keeps its period adapts throughout."""
     from teleop.loop.operator import OVERLOAD_PERIODS
 
     config = OperatorLoopConfig(duration_s=3.0, clock=ClockMode.REALTIME)
     busy, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
-    slow = iter([0.0, 0.02])  # busy's stopwatch: a 20-ms compute on tick 60, else 0 s
+    beta_ticks = round(config.controller.estimator.beta_s * RATE_HZ)  # 10
+    slow = iter([0.0, 0.02])  # busy's stopwatch: a 20-ms compute on its 61st tick, else 0 s
     busy.node.stopwatch = lambda: next(slow, 0.0) if busy.node.stats.ticks == 60 else 0.0
-    gap = int(OVERLOAD_PERIODS) + 1  # ticks skipped: the loop stalled for 3 periods
+    gap = int(OVERLOAD_PERIODS) + 1  # ticks 41..43 skipped: the loop stalled for 3 periods
     d_busy, d_twin = {}, {}
     for k in range(120):
         state = (joint_state(k, wobble(k)),)
         feed(twin, k, state, ClockMode.REALTIME)
         d_twin[k] = twin.node.controller.delay_estimate_s
         if 40 < k <= 40 + gap:
-            continue  # busy does not tick: its next tick comes late
+            continue
         feed(busy, k, state, ClockMode.REALTIME)
         d_busy[k] = busy.node.controller.delay_estimate_s
-    assert busy.node.stats.overload_ticks == 2  # the late tick, and the one after the miss
-    assert busy.node.stats.deadline_misses == 1 and twin.node.stats.overload_ticks == 0
-    assert d_busy[40 + gap + 1] == d_busy[40]  # frozen on the late tick
-    k61 = next(k for k in sorted(d_busy) if k > 61)  # the tick after the 20-ms compute
-    prev = max(k for k in d_busy if k < k61)
-    assert d_busy[k61] == d_busy[prev]
-    assert d_twin[k61] != d_twin[prev]  # the twin adapts on that tick
-    assert busy.node.report()["overload_ticks"] == 2
+    late = 40 + gap + 1  # the tick after the stall
+    after_slow = late + (60 - 41) + 1  # the tick after the 61st, the one that missed
+    for first in (late, after_slow):
+        frozen = [d_busy[k] for k in range(first, first + beta_ticks + 1)]
+        assert set(frozen) == {d_busy[first - 1 if first - 1 in d_busy else 40]}, first
+        assert d_busy[first + beta_ticks + 1] != frozen[-1]  # adapting again after β
+        assert len({d_twin[k] for k in range(first, first + beta_ticks + 1)}) > 1  # twin adapts
+    stats = busy.node.stats
+    assert stats.overload_ticks == 2 * (beta_ticks + 1) and stats.deadline_misses == 1
+    assert twin.node.stats.overload_ticks == 0
+    assert busy.node.report()["overload_ticks"] == stats.overload_ticks

@@ -100,9 +100,9 @@ START_TOLERANCE_RAD = 0.01
 
 OVERLOAD_PERIODS = 2.0
 """Realtime: a tick that comes more than this many periods after the previous one, or after one
-that missed its deadline, is overloaded: D̂ does not adapt on it (the replay would fit the
-delays of a loop that is not keeping its period). Measured on the operator's own clock, so
-another host's clock skew does not enter."""
+that missed its deadline, is overloaded: D̂ does not adapt on it nor for the replay window β
+after it (the replay would fit the delays of a loop that was not keeping its period). Measured
+on the operator's own clock, so another host's clock skew does not enter."""
 
 
 @dataclass(frozen=True)
@@ -250,6 +250,7 @@ class OperatorNode:
         self._seq = 0  # of the next command
         self._no_command_seq = 0  # of the next NoCommand (lockstep hold ticks)
         self._last_tick: tuple[float, float] | None = None  # (time, compute) of the last tick
+        self._overload_until = -np.inf  # realtime: D̂ does not adapt until this tick time
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
 
@@ -369,7 +370,9 @@ class OperatorNode:
             period, last = self.config.controller.period_s, self._last_tick
             late = last is not None and (last[1] > period or t_s - last[0] > OVERLOAD_PERIODS
                                          * period)  # fmt: skip
-            if adapt and late:
+            if late:  # the replay window (beta) holds the disturbance until it has passed
+                self._overload_until = t_s + self.config.controller.estimator.beta_s
+            if adapt and t_s <= self._overload_until:
                 adapt = False
                 self.stats.overload_ticks += 1
         cfg = self.config.controller
