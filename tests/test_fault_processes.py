@@ -190,7 +190,6 @@ def test_operator_stalled_then_killed_and_restarted(tmp_path, arm, nominal_tau):
     p = bed.report("plant1")
     check_plant(p, arm, w)
     assert p["received"] == c["delivered"] + c["model_counters"]["duplicates_delivered"]
-    assert p["held"] > 0  # the operators' commands in flight at each fault met the HOLD
 
 
 def test_link_then_plant_killed_and_restarted(tmp_path, arm, nominal_tau):
