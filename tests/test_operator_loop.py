@@ -364,9 +364,9 @@ def test_compute_without_adapting_keeps_the_estimate_and_the_default_is_the_pape
 
 
 def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
-    """Realtime: a tick more than OVERLOAD_PERIODS after the last, or after one that missed its
-    deadline, does not adapt D̂, nor do the ticks of the replay window β after it (counted);
-    then D̂ adapts again. The twin that keeps its period adapts throughout."""
+    """Realtime: a tick more than OVERLOAD_PERIODS after the last (a stall) does not adapt D̂,
+    nor do the ticks of the replay window β after it (counted); then D̂ adapts again. A tick
+    that only computed past its deadline does not freeze it. The twin keeps adapting."""
     from teleop.loop.operator import OVERLOAD_PERIODS
 
     config = OperatorLoopConfig(duration_s=3.0, clock=ClockMode.REALTIME)
@@ -385,13 +385,13 @@ def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
         feed(busy, k, state, ClockMode.REALTIME)
         d_busy[k] = busy.node.controller.delay_estimate_s
     late = 40 + gap + 1  # the tick after the stall
+    frozen = [d_busy[k] for k in range(late, late + beta_ticks + 1)]
+    assert set(frozen) == {d_busy[40]}
+    assert d_busy[late + beta_ticks + 1] != frozen[-1]  # adapting again after β
+    assert len({d_twin[k] for k in range(late, late + beta_ticks + 1)}) > 1  # the twin adapts
     after_slow = late + (60 - 41) + 1  # the tick after the 61st, the one that missed
-    for first in (late, after_slow):
-        frozen = [d_busy[k] for k in range(first, first + beta_ticks + 1)]
-        assert set(frozen) == {d_busy[first - 1 if first - 1 in d_busy else 40]}, first
-        assert d_busy[first + beta_ticks + 1] != frozen[-1]  # adapting again after β
-        assert len({d_twin[k] for k in range(first, first + beta_ticks + 1)}) > 1  # twin adapts
+    assert d_busy[after_slow] != d_busy[after_slow - 1]  # a deadline miss alone: adapting
     stats = busy.node.stats
-    assert stats.overload_ticks == 2 * (beta_ticks + 1) and stats.deadline_misses == 1
+    assert stats.overload_ticks == beta_ticks + 1 and stats.deadline_misses == 1
     assert twin.node.stats.overload_ticks == 0
     assert busy.node.report()["overload_ticks"] == stats.overload_ticks

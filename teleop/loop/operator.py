@@ -99,10 +99,12 @@ START_TOLERANCE_RAD = 0.01
 """Realtime: a first pose farther than this from the reference's start gets a move to it."""
 
 OVERLOAD_PERIODS = 2.0
-"""Realtime: a tick that comes more than this many periods after the previous one, or after one
-that missed its deadline, is overloaded: D̂ does not adapt on it nor for the replay window β
-after it (the replay would fit the delays of a loop that was not keeping its period). Measured
-on the operator's own clock, so another host's clock skew does not enter."""
+"""Realtime: a tick that comes more than this many periods after the previous one (the loop
+stalled) is overloaded: D̂ does not adapt on it nor for the replay window β after it (the replay
+would fit the delays of a loop that was not keeping its period). A tick that merely computed
+longer than its period is not: its command's true send time is in the input history, so the
+replay models it exactly. Measured on the operator's own clock, so another host's clock skew
+does not enter."""
 
 
 @dataclass(frozen=True)
@@ -151,8 +153,8 @@ class OperatorStats:
 
     ``hold_ticks``: ticks while the plant held, D̂ frozen; skipped (nothing sent, not in
     ``ticks``; in lockstep answered with a NoCommand).
-    ``overload_ticks``: realtime ticks on which D̂ did not adapt because the loop was not keeping
-    its period (:data:`OVERLOAD_PERIODS`); in ``ticks``.
+    ``overload_ticks``: realtime ticks on which D̂ did not adapt because the loop had stalled
+    (:data:`OVERLOAD_PERIODS`); in ``ticks``.
     ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
     operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
@@ -249,7 +251,7 @@ class OperatorNode:
         self.n_ticks = tick_count(self.duration_s, config.controller.rate_hz)
         self._seq = 0  # of the next command
         self._no_command_seq = 0  # of the next NoCommand (lockstep hold ticks)
-        self._last_tick: tuple[float, float] | None = None  # (time, compute) of the last tick
+        self._last_tick_s: float | None = None  # realtime: the time of the last tick
         self._overload_until = -np.inf  # realtime: D̂ does not adapt until this tick time
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
@@ -367,9 +369,8 @@ class OperatorNode:
         if self.config.clock is ClockMode.REALTIME:
             # how old the state is as the tick starts (one host's clock: a statistic only)
             self.stats.state_ages_s.append(self.clock.wall_s() - state.wall_s)
-            period, last = self.config.controller.period_s, self._last_tick
-            late = last is not None and (last[1] > period or t_s - last[0] > OVERLOAD_PERIODS
-                                         * period)  # fmt: skip
+            period, last = self.config.controller.period_s, self._last_tick_s
+            late = last is not None and t_s - last > OVERLOAD_PERIODS * period
             if late:  # the replay window (beta) holds the disturbance until it has passed
                 self._overload_until = t_s + self.config.controller.estimator.beta_s
             if adapt and t_s <= self._overload_until:
@@ -384,7 +385,7 @@ class OperatorNode:
         c0 = self.stopwatch()
         out = self._compute(t_s, x, adapt=adapt)
         cpu = self.stopwatch() - c0
-        self._last_tick = (t_s, cpu)
+        self._last_tick_s = t_s
         check_output(out, cfg.label)
         sent_at = self._send(t_s, state, out, cpu, sent_at_s)
         self.controller.commit(sent_at, out.tau_sent)
