@@ -167,8 +167,10 @@ def test_operator_stalled_then_killed_and_restarted(tmp_path, arm, nominal_tau):
                           WAIT_S, what="HOLD")  # fmt: skip
         before = [s for s in w.states if s.seq < hold.seq]
         first_with_last = next(s for s in before if s.last_cmd_seq == before[-1].last_cmd_seq)
-        # the watchdog latches within max_gap (+ one state period) of the last command
-        assert hold.t_s - first_with_last.t_s <= 0.2 + 1 / STATE_RATE_HZ + 1e-9
+        # the watchdog latches within max_gap of the last command: seen between the first state
+        # that shows it and the first HOLD state, so up to two state periods and a physics
+        # step more (a fresh-clone run saw 0.209 s at 200 Hz)
+        assert hold.t_s - first_with_last.t_s <= 0.2 + 2 / STATE_RATE_HZ + 1e-3
         op2 = bed.operator(3, (0, 1))
         wait_until(lambda: (tmp_path / "operator1.json").exists(), WAIT_S, what="its stats")
         n_tel = len(w.telemetry)
