@@ -131,9 +131,12 @@ def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
         ramp_end_wall = time.time() + 3.0
         wait_until(lambda: time.time() > ramp_end_wall + 3.0, 10, what="ramp end + 3 s")
         t_check = time.time()
-        time.sleep(1.0)  # D̂ must stay within 0.02 s of the new delay from then on
+        # From then on D̂ stays on the new delay: at most 0.02 s under it, and over it by at most
+        # what the loop adds to the link's delay, as in test_b (a few ms idle; up to 27 ms seen
+        # in a fresh-clone suite run, the other worker busy)
+        time.sleep(1.0)
         after = [m.delay_estimate_s for m in watcher.telemetry if m.wall_s >= t_check - 0.05]
-        assert after and max(abs(d - 0.7) for d in after) <= 0.02, (min(after), max(after))
+        assert after and all(-0.02 <= d - 0.7 <= 0.05 for d in after), (min(after), max(after))
         during = [m.delay_estimate_s for m in watcher.telemetry
                   if ramp_end_wall - 3.0 < m.wall_s < ramp_end_wall]  # fmt: skip
         assert max(during) - min(during) > 0.15  # it really followed the ramp, not a jump
