@@ -113,12 +113,14 @@ class Rig:
         assert json.loads(out.stdout)["mode"] in ("INIT", "ACTIVE")
 
     def reentry_peaks(self, fault: str, since: int, arm, nominal_tau: float) -> None:
-        """After a re-arm (or restart): ACTIVE again, then 3 s of states within the bounds."""
+        """After a re-arm (or restart): ACTIVE again, then 3 s of states within the bounds,
+        from the first state the plant no longer holds in (the HOLD before the re-arm, its
+        brake on an arm the stale command sped up, is not the re-entry's doing)."""
         wait_until(lambda: any(s.mode == "ACTIVE" for s in self.w.states[since:]), WAIT_S,
                    what="ACTIVE after the re-arm")  # fmt: skip
-        end = len(self.w.states)
         self.running_for(3.0)
-        after = self.w.states[since : max(end, len(self.w.states))]
+        states = self.w.states[since:]
+        after = states[next(i for i, s in enumerate(states) if s.mode != "HOLD") :]
         peak = max(after, key=lambda s: float(np.max(np.abs(s.tau_applied))))
         tau = float(np.max(np.abs(peak.tau_applied)))
         speed = max(float(np.max(np.abs(s.qd) / arm.velocity_limit_rad_s)) for s in after)
