@@ -18,7 +18,7 @@ from teleop.clock import ClockMode
 from teleop.errors import ConfigError
 from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
-from teleop.messages.keys import Keys
+from teleop.messages.keys import DEFAULT_PREFIX
 from teleop.settings.flags import flag, to_argv
 from teleop.sim.dynamics import PlantConfig
 from teleop.sim.gate import GateConfig
@@ -37,7 +37,6 @@ VIEWER_NICENESS = 10
 #: The lockstep plant waits this long for the other three to come up (each loads the arm model)
 #: and then for each batch, in wall [s]: generous, for a loaded machine.
 LOCKSTEP_WAIT_S = 60.0
-DEFAULT_PREFIX = Keys.prefix
 
 
 @dataclass(frozen=True)

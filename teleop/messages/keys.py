@@ -32,6 +32,10 @@ from teleop.errors import ConfigError
 _RESERVED = frozenset("*$?#")  # Zenoh wildcards and selector syntax
 
 
+#: The key-expression prefix every process and client uses unless told otherwise.
+DEFAULT_PREFIX = "teleop/baxter"
+
+
 @dataclass(frozen=True)
 class Keys:
     """Key expressions under ``prefix``.
@@ -44,7 +48,7 @@ class Keys:
         ConfigError: if ``prefix`` is not such a string.
     """
 
-    prefix: str = "teleop/baxter"
+    prefix: str = DEFAULT_PREFIX
 
     def __post_init__(self) -> None:
         p = self.prefix

@@ -33,6 +33,7 @@ import zenoh
 from teleop.clock import Clock
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.messages import ENCODING, Keys, decode, encode
+from teleop.messages.keys import DEFAULT_PREFIX
 from teleop.settings.one_line import zenoh_error_line
 from teleop.transport.acl import (
     ROLES,
@@ -55,7 +56,6 @@ PROCESS_ROLES = ("plant", "link", "viewer", "operator")
 #: The processes listen on loopback by default: nothing off this machine reaches them.
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_BASE_PORT = 7447
-DEFAULT_PREFIX = "teleop/baxter"
 
 
 def role_endpoints(
