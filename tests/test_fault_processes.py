@@ -96,6 +96,12 @@ class Rig:
     def _connect(self, ports: tuple[int, ...]) -> list[str]:
         return [w for p in (*ports, 9) for w in ("--connect", ep(self.port + p))]
 
+    def start(self) -> tuple:
+        """Plant, link and operator in a full mesh, then 2 s of the operator's run."""
+        started = self.plant(0, ()), self.link(1, (0,)), self.operator(2, (0, 1))
+        self.running_for(2.0)
+        return started
+
     def running_for(self, seconds: float) -> None:
         """Wait until the operator has ticked ``seconds`` more of its time."""
         t0 = self.w.telemetry[-1].t_s if self.w.telemetry else 0.0
@@ -150,10 +156,7 @@ def test_operator_stalled_then_killed_and_restarted(tmp_path, arm, nominal_tau):
     with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
         w = Watcher(session)
         bed = Rig(procs, port, w, tmp_path)
-        plant = bed.plant(0, ())
-        link = bed.link(1, (0,))
-        op1 = bed.operator(2, (0, 1))
-        bed.running_for(2.0)
+        plant, link, op1 = bed.start()
 
         op1.popen.send_signal(signal.SIGSTOP)  # a 1-s stall: the plant's watchdog holds
         time.sleep(1.0)
@@ -201,10 +204,7 @@ def test_link_then_plant_killed_and_restarted(tmp_path, arm, nominal_tau):
     with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
         w = Watcher(session)
         bed = Rig(procs, port, w, tmp_path)
-        plant1 = bed.plant(0, ())
-        link1 = bed.link(1, (0,))
-        op = bed.operator(2, (0, 1))
-        bed.running_for(2.0)
+        plant1, link1, op = bed.start()
 
         procs.stop(link1, sig=signal.SIGTERM)  # no commands reach the plant: it holds
         bed.held()
