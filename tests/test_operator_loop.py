@@ -365,13 +365,12 @@ def test_compute_without_adapting_keeps_the_estimate_and_the_default_is_the_pape
 
 def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
     """Realtime: a tick more than OVERLOAD_PERIODS after the last (a stall) does not adapt D̂,
-    nor do the ticks of the replay window β after it (counted); then D̂ adapts again. A tick
-    that only computed past its deadline does not freeze it. The twin keeps adapting."""
+    (counted); the next tick adapts again. A tick that only computed past its deadline does not
+    freeze it. The twin keeps adapting."""
     from teleop.loop.operator import OVERLOAD_PERIODS
 
     config = OperatorLoopConfig(duration_s=3.0, clock=ClockMode.REALTIME)
     busy, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
-    beta_ticks = round(config.controller.estimator.beta_s * RATE_HZ)  # 10
     slow = iter([0.0, 0.02])  # busy's stopwatch: a 20-ms compute on its 61st tick, else 0 s
     busy.node.stopwatch = lambda: next(slow, 0.0) if busy.node.stats.ticks == 60 else 0.0
     gap = int(OVERLOAD_PERIODS) + 1  # ticks 41..43 skipped: the loop stalled for 3 periods
@@ -385,13 +384,11 @@ def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
         feed(busy, k, state, ClockMode.REALTIME)
         d_busy[k] = busy.node.controller.delay_estimate_s
     late = 40 + gap + 1  # the tick after the stall
-    frozen = [d_busy[k] for k in range(late, late + beta_ticks + 1)]
-    assert set(frozen) == {d_busy[40]}
-    assert d_busy[late + beta_ticks + 1] != frozen[-1]  # adapting again after β
-    assert len({d_twin[k] for k in range(late, late + beta_ticks + 1)}) > 1  # the twin adapts
+    assert d_busy[late] == d_busy[40]  # frozen on the late tick
+    assert d_busy[late + 1] != d_busy[late]  # adapting again on the next
     after_slow = late + (60 - 41) + 1  # the tick after the 61st, the one that missed
     assert d_busy[after_slow] != d_busy[after_slow - 1]  # a deadline miss alone: adapting
     stats = busy.node.stats
-    assert stats.overload_ticks == beta_ticks + 1 and stats.deadline_misses == 1
+    assert stats.overload_ticks == 1 and stats.deadline_misses == 1
     assert twin.node.stats.overload_ticks == 0
     assert busy.node.report()["overload_ticks"] == stats.overload_ticks

@@ -100,11 +100,12 @@ START_TOLERANCE_RAD = 0.01
 
 OVERLOAD_PERIODS = 2.0
 """Realtime: a tick that comes more than this many periods after the previous one (the loop
-stalled) is overloaded: D̂ does not adapt on it nor for the replay window β after it (the replay
-would fit the delays of a loop that was not keeping its period). A tick that merely computed
-longer than its period is not: its command's true send time is in the input history, so the
-replay models it exactly. Measured on the operator's own clock, so another host's clock skew
-does not enter."""
+stalled) is overloaded: D̂ does not adapt on it (the replay would fit the delays of a loop that
+was not keeping its period). Only that tick: freezing for the replay window after it as well
+slowed D̂'s convergence under load enough to make a paper-under demo exceed its error bound.
+A tick that merely computed longer than its period is not: its command's true send time is in
+the input history, so the replay models it exactly. Measured on the operator's own clock, so
+another host's clock skew does not enter."""
 
 
 @dataclass(frozen=True)
@@ -252,7 +253,6 @@ class OperatorNode:
         self._seq = 0  # of the next command
         self._no_command_seq = 0  # of the next NoCommand (lockstep hold ticks)
         self._last_tick_s: float | None = None  # realtime: the time of the last tick
-        self._overload_until = -np.inf  # realtime: D̂ does not adapt until this tick time
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
 
@@ -371,9 +371,7 @@ class OperatorNode:
             self.stats.state_ages_s.append(self.clock.wall_s() - state.wall_s)
             period, last = self.config.controller.period_s, self._last_tick_s
             late = last is not None and t_s - last > OVERLOAD_PERIODS * period
-            if late:  # the replay window (beta) holds the disturbance until it has passed
-                self._overload_until = t_s + self.config.controller.estimator.beta_s
-            if adapt and t_s <= self._overload_until:
+            if adapt and late:
                 adapt = False
                 self.stats.overload_ticks += 1
         cfg = self.config.controller
