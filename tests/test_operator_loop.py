@@ -385,9 +385,10 @@ def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
         d_busy[k] = busy.node.controller.delay_estimate_s
     late = 40 + gap + 1  # the tick after the stall
     assert d_busy[late] == d_busy[40]  # frozen on the late tick
-    assert d_busy[late + 1] != d_busy[late]  # adapting again on the next
+    assert len({d_busy[k] for k in range(late, late + 4)}) > 1  # adapting again after it
     after_slow = late + (60 - 41) + 1  # the tick after the 61st, the one that missed
-    assert d_busy[after_slow] != d_busy[after_slow - 1]  # a deadline miss alone: adapting
+    # a deadline miss alone does not freeze D̂ (a step can be 0 on some tick: look at four)
+    assert len({d_busy[k] for k in range(after_slow - 1, after_slow + 3)}) > 1
     stats = busy.node.stats
     assert stats.overload_ticks == 1 and stats.deadline_misses == 1
     assert twin.node.stats.overload_ticks == 0
