@@ -27,6 +27,8 @@ Modes (the gate's, :mod:`teleop.sim.gate`):
              default trajectory's speeds (tests/test_plant_core.py). Late or new commands are
              counted as ``held``; only a ``rearm`` query leaves HOLD, to INIT, and resets the
              sequence tracking so that a restarted operator (``seq`` from 0) is accepted;
+             commands stamped before the re-arm, or before the plant started (made for an
+             earlier plant, released late by a link), are ``stale``;
     STOPPED  the final status: the process holds the arm and exits.
 
 Joint position limits are physical: past a limit the joint meets a stiff damped spring

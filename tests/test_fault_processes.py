@@ -127,13 +127,20 @@ class Rig:
         self.running_for(3.0)
         states = self.w.states[since:]
         after = states[next(i for i, s in enumerate(states) if s.mode != "HOLD") :]
-        peak = max(after, key=lambda s: float(np.max(np.abs(s.tau_applied))))
+        i = max(range(len(after)), key=lambda j: float(np.max(np.abs(after[j].tau_applied))))
+        peak = after[i]
         tau = float(np.max(np.abs(peak.tau_applied)))
         speed = max(float(np.max(np.abs(s.qd) / arm.velocity_limit_rad_s)) for s in after)
         PEAKS[fault] = (tau / (1.2 * nominal_tau), speed)
         print(f"{fault}: max |tau| {tau:.1f} N·m (bound {1.2 * nominal_tau:.1f}), "
               f"max |qd_i|/v_i {speed:.3f}")  # fmt: skip
         where = f"state seq {peak.seq} at {peak.t_s:.3f} s, mode {peak.mode}, of {after[0].seq}.."
+        if tau > 1.2 * nominal_tau or speed > 1.0:  # the states up to the peak, to see why
+            print("  plant:", self.w.plant("status"))  # its hold reason, its counters
+            for s in after[max(0, i - 60) : i + 5]:
+                print(f"  seq {s.seq} t {s.t_s:.3f} {s.mode} cmd {s.last_cmd_seq} "
+                      f"|tau| {np.max(np.abs(s.tau_applied)):.1f} "
+                      f"|qd|/v {np.max(np.abs(s.qd) / arm.velocity_limit_rad_s):.3f}")  # fmt: skip
         assert tau <= 1.2 * nominal_tau, (fault, tau, nominal_tau, where, peak.tau_applied)
         assert speed <= 1.0, (fault, speed)
 

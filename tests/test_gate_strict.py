@@ -186,6 +186,20 @@ def test_stamps_ahead_are_refused_beyond_max_future_only():
     assert c["received"] == 3 and c["future"] == 2
 
 
+def test_commands_stamped_before_the_start_or_the_last_rearm_are_stale():
+    """A command made for an earlier plant (in flight when it crashed, released by the link
+    into its restarted successor) or before a re-arm is refused; max_future_s is the skew room."""
+    gate = CommandGate(GateConfig(max_future_s=0.05), LIMIT)
+    gate.begin(10.0)
+    assert offer(gate, command(0, 10.0 - 0.3)) == "stale"  # the earlier plant's
+    assert offer(gate, command(1, 10.0 - 0.04)) == "applied"  # within the skew room
+    gate.hold("test")
+    assert gate.rearm(12.0)
+    assert offer(gate, command(2, 11.9), now_s=12.1) == "stale"  # computed before the re-arm
+    assert offer(gate, command(0, 12.1), now_s=12.1) == "applied"
+    assert gate.state.counters["stale"] == 2
+
+
 def test_seq_jumps_are_capped_and_a_rearm_starts_the_tracking_again():
     gate = CommandGate(GateConfig(max_seq_jump=1000), LIMIT)
     assert offer(gate, command(2**63 - 1, 10.0)) == "applied"  # the first one may be anything

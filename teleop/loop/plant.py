@@ -407,10 +407,15 @@ class PlantNode:
         if req.op == "model":
             return f"plant/control: ask {self.keys.plant_model} for the model"
         if req.op == "rearm":
-            self.plant.rearm()
+            self.plant.rearm(self.stamp_now_s())
         elif req.op == "hold" and self.plant.gate.mode != "HOLD":
             self.plant.request_hold("hold requested on plant/control")
         return encode(self.status())
+
+    def stamp_now_s(self) -> float:
+        """Now on the clock the gate ages commands against: Unix time in realtime (``wall_s``
+        stamps), plant time in lockstep (``t_s``)."""
+        return self.clock.wall_s() if self.plant.gate.config.stamp == "wall_s" else self.plant.t_s
 
     # --- model -----------------------------------------------------------------------------
 
@@ -474,6 +479,7 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
     end = math.inf if cfg.duration_s is None else cfg.duration_s
     states = Schedule(cfg.rate_hz)
     states.due(plant.t_s)
+    plant.gate.begin(node.stamp_now_s())  # a command made for an earlier plant is stale
     node.publish_state(plant.t_s)
     while plant.t_s < end - TIME_TOL_S and not node.done:
         due = min(states.next_s, node.statuses.next_s, end)

@@ -2,7 +2,8 @@
 
 For every payload, in this order: refuse it unread if longer than a TorqueCommand can be
 (:attr:`TorqueCommand.MAX_BYTES`, 256 bytes), decode and validate (float64 stamps only) →
-drop if stale (older than ``max_age_s``) → refuse if stamped more than ``max_future_s`` ahead
+drop if stale (older than ``max_age_s``, or stamped before the plant started or was last
+re-armed: :meth:`CommandGate.begin`) → refuse if stamped more than ``max_future_s`` ahead
 (``future``) → drop if out of order or duplicate (``seq`` ≤ the last applied) → refuse if
 ``seq`` jumps more than ``max_seq_jump`` past the last applied (``future``) → drop if the plant
 is in HOLD → clamp to the effort limits → apply (zero-order hold until the next one). Every
@@ -108,6 +109,7 @@ class GateState:
     hold_reason: str = ""
     last_applied_seq: int = -1
     last_valid_s: float | None = None
+    not_before_s: float = -np.inf  # on the stamp clock: commands stamped earlier are stale
     counters: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTERS, 0))
 
 
@@ -152,8 +154,9 @@ class CommandGate:
             c["invalid"] += 1
             return "invalid", None, None
         cfg, last = self.config, self.state.last_applied_seq
-        age = now_s - getattr(cmd, cfg.stamp)
-        if not (age <= cfg.max_age_s):
+        stamp = getattr(cmd, cfg.stamp)
+        age = now_s - stamp
+        if not (age <= cfg.max_age_s) or stamp < self.state.not_before_s - cfg.max_future_s:
             c["stale"] += 1
             return "stale", cmd, None
         if age < -cfg.max_future_s:
@@ -190,15 +193,25 @@ class CommandGate:
                 return True
         return False
 
+    def begin(self, now_s: float) -> None:
+        """From now on, refuse as stale every command stamped before ``now_s`` (on the stamp
+        clock; less ``max_future_s``, the room for clock skew): it was computed from a state of
+        an earlier plant (one that crashed and was restarted), or from one before the last
+        re-arm, so it is not meant for the arm as it is now. Called when the loop starts."""
+        self.state.not_before_s = float(now_s)
+
     def hold(self, reason: str) -> None:
         """Latch HOLD now."""
         self.state.mode = "HOLD"
         self.state.hold_reason = reason
 
-    def rearm(self) -> bool:
-        """Leave HOLD for INIT (holding until the next command); False if not in HOLD."""
+    def rearm(self, now_s: float | None = None) -> bool:
+        """Leave HOLD for INIT (holding until the next command); False if not in HOLD.
+        ``now_s`` (the stamp clock's time, if known) starts anew as :meth:`begin` does."""
         if self.state.mode != "HOLD":
             return False
+        if now_s is not None:
+            self.begin(now_s)
         self.state.mode = "INIT"
         self.state.hold_reason = ""
         self.state.last_applied_seq = -1

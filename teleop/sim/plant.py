@@ -146,9 +146,10 @@ class Plant:
         self.gate.hold(reason)
         self.latched_q = self.x[:NQ].copy()
 
-    def rearm(self) -> bool:
-        """Leave HOLD (to INIT, holding the latched pose until a command); False if not held."""
-        return self.gate.rearm()
+    def rearm(self, now_s: float | None = None) -> bool:
+        """Leave HOLD (to INIT, holding the latched pose until a command); False if not held.
+        Commands stamped before ``now_s`` (the gate's stamp clock), if given, are then stale."""
+        return self.gate.rearm(now_s)
 
     # --- the model, for third-party operators ---------------------------------------------
 
