@@ -3,10 +3,29 @@
 from __future__ import annotations
 
 import functools
+import os
+import shutil
+import tempfile
 
 import pytest
 
 from teleop.robot import load_arm
+
+_made_cache: str | None = None  # the cache folder this process made (the xdist controller)
+
+
+def pytest_configure(config):
+    """Every run starts with an empty cache (teleop.recording.visual_cache), as on a fresh
+    machine: the first 3D arm of the run parses the meshes, the later ones (the processes the
+    tests start inherit the variable, and so do pytest-xdist's workers) read them back."""
+    global _made_cache
+    if "TELEOP_CACHE_DIR" not in os.environ:
+        _made_cache = os.environ["TELEOP_CACHE_DIR"] = tempfile.mkdtemp(prefix="teleop-cache-")
+
+
+def pytest_unconfigure(config):
+    if _made_cache is not None:
+        shutil.rmtree(_made_cache, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -47,7 +47,7 @@ def synthetic_trace(n: int = N, seed: int = 0) -> RunTrace:
 
 @pytest.fixture(scope="module")
 def visual(arm):
-    """The Baxter visual geometry, loaded once (about 2 s)."""
+    """The Baxter visual geometry, loaded once."""
     return ArmVisual(arm)
 
 

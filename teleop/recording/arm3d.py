@@ -16,6 +16,7 @@ import pinocchio as pin
 import rerun as rr
 
 from teleop.recording import arrow_log, paths
+from teleop.recording.visual_cache import VisualPart, visual_parts
 from teleop.robot.arm import ArmModel
 from teleop.robot.urdf import package_share_dir
 
@@ -27,7 +28,7 @@ class GeometryVisual:
     Attributes:
         name: Pinocchio geometry name, e.g. ``right_wrist_0``.
         entity: Its entity path, ``/world/baxter/<name>``.
-        index: Its index in the Pinocchio ``GeometryModel``.
+        index: Its index in :attr:`ArmVisual.parts` (and in :meth:`ArmVisual.placements`).
         shape: The static Rerun archetype (mesh or primitive), in the geometry's frame [m].
         moves_with_arm: Whether its pose depends on the right arm's joints.
     """
@@ -39,34 +40,18 @@ class GeometryVisual:
     moves_with_arm: bool
 
 
-def _rgba(color: np.ndarray) -> np.ndarray:
-    return np.clip(np.round(np.asarray(color, dtype=float) * 255.0), 0, 255).astype(np.uint8)
-
-
-def _shape(go: pin.GeometryObject) -> rr.AsComponents | None:
-    """The Rerun archetype of one Pinocchio geometry, or None for an unsupported type."""
-    g, color = go.geometry, _rgba(go.meshColor)
-    kind = type(g).__name__
-    if kind.startswith("BVHModel"):
-        vertices = np.asarray(g.vertices(), dtype=np.float64) * np.asarray(go.meshScale)
-        tris = np.array(
-            [[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))],
-            dtype=np.uint32,
-        ).reshape(-1, 3)
+def _shape(part: VisualPart) -> rr.AsComponents:
+    """The Rerun archetype of one visual part."""
+    color, size = part.color, part.size
+    if part.kind == "mesh":
         return rr.Mesh3D(
-            vertex_positions=vertices.astype(np.float32),
-            triangle_indices=tris,
-            albedo_factor=color,
+            vertex_positions=part.vertices, triangle_indices=part.triangles, albedo_factor=color
         )
-    if kind == "Box":
-        return rr.Boxes3D(half_sizes=[g.halfSide], colors=[color], fill_mode="solid")
-    if kind == "Cylinder":
-        return rr.Cylinders3D(
-            lengths=[2.0 * g.halfLength], radii=[g.radius], colors=[color], fill_mode="solid"
-        )
-    if kind == "Sphere":
-        return rr.Ellipsoids3D(half_sizes=[[g.radius] * 3], colors=[color], fill_mode="solid")
-    return None
+    if part.kind == "box":
+        return rr.Boxes3D(half_sizes=[size], colors=[color], fill_mode="solid")
+    if part.kind == "cylinder":
+        return rr.Cylinders3D(lengths=[size[0]], radii=[size[1]], colors=[color], fill_mode="solid")
+    return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=[color], fill_mode="solid")
 
 
 def _depends_on(model: pin.Model, joint_id: int, movers: set[int]) -> bool:
@@ -85,55 +70,46 @@ def _transform(placement: pin.SE3) -> rr.Transform3D:
 class ArmVisual:
     """The full Baxter's visual geometry, posed by the 7 right-arm joints.
 
-    Holds Pinocchio workspaces (``data``, ``geometry_data``), so one instance is not safe to
-    share between threads.
+    Holds a Pinocchio workspace (``data``), so one instance is not safe to share between
+    threads.
 
     Attributes:
         arm: The arm model (for ``full_configuration``).
-        model: Full Baxter Pinocchio model the geometry hangs on.
-        geometry_model: Pinocchio visual ``GeometryModel``.
-        geometries: Every loggable geometry, in ``geometry_model`` order.
+        model: Full Baxter Pinocchio model the geometry hangs on (``arm.full_model``).
+        parts: Every loggable geometry, as arrays (:mod:`teleop.recording.visual_cache`).
+        geometries: Every loggable geometry, ready to log, in ``parts`` order.
         moving: The geometries that move with the right arm (re-logged per frame).
     """
 
     def __init__(self, arm: ArmModel) -> None:
-        """Load the visual geometry (about 2 s: Pinocchio parses every COLLADA mesh).
+        """Load the visual geometry: from the cache, or about 1.5 s parsing the COLLADA meshes.
 
         Args:
             arm: The arm model; its URDF provides the geometry.
 
         Raises:
             TeleopError: if example-robot-data (the mesh files) is not installed.
-            ValueError: if the URDF's model does not match ``arm.full_model``.
         """
-        share = str(package_share_dir())
-        model, vmodel = pin.buildModelsFromUrdf(
-            str(arm.urdf_path), package_dirs=[share], geometry_types=pin.GeometryType.VISUAL
-        )
-        if model.nq != arm.full_model.nq:
-            raise ValueError(f"visual model nq={model.nq} differs from {arm.full_model.nq}")
+        model = arm.full_model
         self.arm = arm
         self.model = model
-        self.geometry_model = vmodel
         self.data = model.createData()
-        self.geometry_data = pin.GeometryData(vmodel)
+        self.parts = visual_parts(model, arm.urdf_path, package_share_dir())
+        self._joint_to_part = [pin.SE3(p.placement) for p in self.parts]
         movers = {model.getJointId(name) for name in arm.joint_names}
-        geometries = []
-        for index, go in enumerate(vmodel.geometryObjects):
-            shape = _shape(go)
-            if shape is None:
-                continue
-            geometries.append(
-                GeometryVisual(
-                    name=go.name,
-                    entity=paths.geometry(go.name),
-                    index=index,
-                    shape=shape,
-                    moves_with_arm=_depends_on(model, go.parentJoint, movers),
-                )
+        self.geometries: tuple[GeometryVisual, ...] = tuple(
+            GeometryVisual(
+                name=p.name,
+                entity=paths.geometry(p.name),
+                index=index,
+                shape=_shape(p),
+                moves_with_arm=_depends_on(model, p.parent_joint, movers),
             )
-        self.geometries: tuple[GeometryVisual, ...] = tuple(geometries)
-        self.moving: tuple[GeometryVisual, ...] = tuple(g for g in geometries if g.moves_with_arm)
+            for index, p in enumerate(self.parts)
+        )
+        self.moving: tuple[GeometryVisual, ...] = tuple(
+            g for g in self.geometries if g.moves_with_arm
+        )
 
     def placements(self, q7: np.ndarray) -> list[pin.SE3]:
         """World pose of every geometry object with the arm at ``q7``, the rest at neutral.
@@ -142,12 +118,13 @@ class ArmVisual:
             q7: Right-arm joint positions, shape (7,), in [rad].
 
         Returns:
-            One ``pin.SE3`` per object of ``geometry_model`` (copies).
+            One ``pin.SE3`` per part, in ``parts`` order.
         """
         qf = self.arm.full_configuration(np.asarray(q7, dtype=float))
         pin.forwardKinematics(self.model, self.data, qf)
-        pin.updateGeometryPlacements(self.model, self.data, self.geometry_model, self.geometry_data)
-        return [pin.SE3(m) for m in self.geometry_data.oMg]
+        oMi = self.data.oMi
+        pairs = zip(self.parts, self._joint_to_part, strict=True)
+        return [oMi[p.parent_joint] * m for p, m in pairs]
 
     def log_static(
         self, rec: rr.RecordingStream, q7: np.ndarray | None = None, *, prefix: str = ""

@@ -137,7 +137,8 @@ def write_comparison_recording(
         path: Output file (overwritten).
         runs: The runs, labels unique.
         arm: The arm model.
-        visual: A loaded :class:`ArmVisual` to reuse (loading one takes about 2 s).
+        visual: A loaded :class:`ArmVisual` to reuse (the first load on a
+            machine parses the meshes, about 2 s; later ones read them from the cache).
         application_id: Rerun application id.
         recording_id: Recording id; a fresh UUID if None.
         arm_rate_hz: Rate of the 3D arm poses in [Hz].

@@ -178,7 +178,8 @@ def write_run_recording(
         arm_rate_hz: Rate of the 3D arm poses in [Hz] (the trace is decimated to it).
         properties: Recording properties (e.g. the run's configuration), shown by the viewer
             and stored under the ``teleop`` property.
-        visual: A loaded :class:`ArmVisual` to reuse (loading one takes about 2 s).
+        visual: A loaded :class:`ArmVisual` to reuse (the first load on a
+            machine parses the meshes, about 2 s; later ones read them from the cache).
 
     Returns:
         ``path``, closed and with its footer (``RrdReader(path).store()`` works).

@@ -129,7 +129,8 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
             "--spawn needs a display (no DISPLAY or WAYLAND_DISPLAY); use --serve and open "
             "the printed URL in a browser, or open the saved file later with `rerun FILE`"
         )
-    visual = ArmVisual(load_arm()) if config.arm_rate_hz > 0 else None  # 2-3 s: COLLADA meshes
+    # the meshes: parsed once per machine (2 s), then read from the cache
+    visual = ArmVisual(load_arm()) if config.arm_rate_hz > 0 else None
     save_path = Path(config.save_path)
     save_path.parent.mkdir(parents=True, exist_ok=True)
     rec = open_stream(
