@@ -124,25 +124,28 @@ def test_bad_waypoint_files_are_one_line(tmp_path, rows, fragment):
 
 
 @pytest.mark.slow
-def test_experiment_writes_outputs_and_is_deterministic(tmp_path):
-    runs = []
-    for name, extra in (("a", ()), ("b", ("--no-recording", "--no-figures"))):
-        out = teleop("experiment", "paper-over", "--out", str(tmp_path / name), *extra)
-        assert out.returncode == 0, out.stderr
-        runs.append(tmp_path / name / "paper-over")
-    a, b = runs
+def test_experiment_writes_outputs_and_is_deterministic(tmp_path, arm, paper_run):
+    """The command's run (recording and figures on) is the in-process run of the same preset,
+    metrics and time series bit for bit: outputs do not disturb it, and it is deterministic."""
+    from teleop.experiment.metrics import scenario_metrics
+
+    out = teleop("experiment", "paper-over", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    a = tmp_path / "paper-over"
     for f in ("metrics.json", "timeseries.csv", "recording.rrd", "joints.png", "errors.png",
               "torques.png", "delay.png"):  # fmt: skip
         assert (a / f).stat().st_size > 0, f
-    ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
+    ma = json.loads((a / "metrics.json").read_text())
     keys = {"delay_true_s", "delay_initial_s", "adaptive", "delay_final_s",
             "delay_settle_time_s", "rms_error_last3s_rad", "max_error_rad",
             "max_abs_torque_nm", "saturated_fraction", "diverged", "sim_time_s",
             "wall_time_s", "rate_hz", "gradient"}  # fmt: skip
     assert keys <= set(ma)
+    here = paper_run("paper-over")
+    mb = scenario_metrics(here.trace, here.scenario, arm.effort_limit_Nm, here.wall_time_s)
     ma.pop("wall_time_s"), mb.pop("wall_time_s")
-    assert ma == mb
-    ta, tb = RunTrace.read_csv(a / "timeseries.csv"), RunTrace.read_csv(b / "timeseries.csv")
+    assert {k: ma[k] for k in mb} == json.loads(json.dumps(mb))
+    ta, tb = RunTrace.read_csv(a / "timeseries.csv"), here.trace
     for field in ("t_s", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "delay_estimate_s"):
         np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
     assert ma["delay_true_s"] == 0.4 and abs(ma["delay_final_s"] - 0.4) < 0.005
