@@ -504,7 +504,7 @@ def test_set_without_a_link_fails_within_the_timeout():
     port = free_port()  # nothing listens there
     done = run_cli("link", "set", "delay_s=0.5", "--connect", endpoint(port), "--timeout", "1")
     elapsed = time.monotonic() - start
-    assert done.returncode == 1
+    assert done.returncode == 2  # as `teleop plant status` with no plant
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "no link" in lines[0], done.stderr
     assert elapsed < 6.0  # 1 s of timeout plus interpreter start-up

@@ -457,7 +457,7 @@ def test_a_secure_link_takes_commands_only_from_the_operator_and_settings_only_f
                            "--report", str(report), name="link")  # fmt: skip
         before = link_settings(certs, port)
         out = link_set("1.9", "--identity", "operator")
-        assert out.returncode == 1, out.stderr  # no link answered: the query never got in
+        assert out.returncode == 2, out.stderr  # no link answered: the query never got in
         assert out.stderr.count("\n") == 1 and "no link answered" in out.stderr
         assert link_settings(certs, port) == before
         out = link_set("0.5")  # admin, the default for `teleop link set`

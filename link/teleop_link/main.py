@@ -52,7 +52,7 @@ KEYS_HELP = (
     "dup_p, reorder; trace_file=CSV (columns t_s, delay_s; its t = 0 plays at the link's start "
     "or at trace_start_s) is read by this command and sent as trace_t_s/trace_delay_s."
 )
-EXIT_HELP = "Exit status: 0 done, 1 no link answered within --timeout, 2 rejected or bad input."
+EXIT_HELP = "Exit status: 0 done, 2 no link answered within --timeout, rejected, or bad input."
 
 
 class NoLinkAnswerError(Exception):
@@ -244,7 +244,7 @@ def _client(args: argparse.Namespace, call) -> int:
             f"{name}: error: no link answered on {keys.link_control} within {args.timeout:g} s",
             file=sys.stderr,
         )
-        return 1
+        return 2
     except LinkRejectedError as e:
         print(f"{name}: error: the link rejected it: {e}", file=sys.stderr)
         return 2
