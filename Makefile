@@ -28,7 +28,7 @@ experiments: $(STAMP)
 	$(BIN)/teleop experiment paper-fixed --out $(OUT)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
