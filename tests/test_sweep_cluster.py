@@ -6,6 +6,7 @@ table whatever runs it and however often it was interrupted.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -62,25 +63,39 @@ def _rows(path: Path) -> int:
         return 0
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
-def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, reference, sig):
-    out = tmp_path / "s"
+def _signalled_sweep(out: Path, sig: int) -> tuple[int, str, int]:
+    """Start the sweep, signal its process group once its table shows 3 rows; (exit status,
+    stderr, rows in the table after it ended)."""
     cmd = [sys.executable, "-m", "teleop.cli", "sweep", *GRID, "--out", str(out),
            "--workers", "1", "--batch", "1"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while _rows(out / "results.parquet") < 3:
-            assert proc.poll() is None, "the sweep ended before it was killed"
+        while _rows(out / "results.parquet") < 3 and proc.poll() is None:
             assert time.monotonic() < deadline, "no rows after 120 s"
             time.sleep(0.05)
     finally:
-        os.killpg(proc.pid, sig)  # the sweep and its cluster's processes, as a terminal does
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)  # the sweep and its cluster's processes, as a terminal does
         _, err = proc.communicate(timeout=60)
+    return proc.returncode, err, _rows(out / "results.parquet")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, reference, sig):
+    # The table is saved at most once a second, and on a loaded machine the poll can lag by
+    # more: a sweep may finish every run before the signal lands. That run shows nothing, so
+    # it is made again (a fresh table), up to three times.
+    for attempt in range(3):
+        out = tmp_path / f"s{attempt}"
+        code, err, done = _signalled_sweep(out, sig)
+        if done < N_RUNS:
+            break
+    else:
+        pytest.fail("the sweep finished before the signal reached it, three times")
     if sig == signal.SIGINT:
-        assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
-    done = _rows(out / "results.parquet")
+        assert code == 130 and "interrupted" in err and "Traceback" not in err
     assert 3 <= done < N_RUNS
     r = sweep(out, "--workers", "1")
     assert f"{N_RUNS - done} run now, {done} skipped" in r.stdout
