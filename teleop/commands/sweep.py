@@ -114,6 +114,7 @@ def run_command(args: argparse.Namespace) -> int:
     from teleop.sweep.grid import parse_assignment
     from teleop.sweep.plan import plan
     from teleop.sweep.session import check_same_sweep, parse_keep, pending, run_sweep, spec_doc
+    from teleop.transport.signals import install_termination_handlers
 
     if args.rerun is not None:
         return _rerun(args)
@@ -139,6 +140,7 @@ def run_command(args: argparse.Namespace) -> int:
             bar(done / total, f"{done}/{total} runs  ETA {_duration(eta)}")
 
     check_same_sweep(out, doc)
+    install_termination_handlers()  # Ctrl-C and SIGTERM save the table and end with 130
     todo = pending(out, runs, args.retry_errors)
     # Nothing to run (and nothing to keep): no cluster to start.
     idle = todo == 0 and keep.rule == "none"
