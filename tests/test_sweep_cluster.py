@@ -127,7 +127,7 @@ def test_a_sweep_through_a_running_dask_scheduler_gives_the_local_table(tmp_path
         assert table(tmp_path / "s").equals(reference)
     finally:
         for p in reversed(procs):
-            p.send_signal(signal.SIGINT)
+            p.send_signal(signal.SIGTERM)  # SIGINT may be ignored (inherited by a background job)
         for p in reversed(procs):
             try:
                 p.wait(timeout=15)
