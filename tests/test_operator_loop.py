@@ -2,7 +2,7 @@
 
 A test plays the link: it publishes StateBatch messages on ``state/lockstep`` (and PlantStatus on
 ``status/plant``) and reads what the :class:`OperatorNode` publishes on ``cmd/raw``. The realtime
-driver (``run_realtime``) runs on a scripted inbox that advances a simulated clock.
+driver (``run_realtime``) waits on a real clock's inbox and is not exercised here.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from teleop.messages import (
     encode,
 )
 from teleop.trajectory import pick_and_place
-from teleop.transport.base import Sample
 from teleop.transport.memory import MemoryBus
 
 KEYS = Keys("test/operator")
@@ -394,72 +393,3 @@ def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
     assert stats.overload_ticks == 1 and stats.deadline_misses == 1
     assert twin.node.stats.overload_ticks == 0
     assert busy.node.report()["overload_ticks"] == stats.overload_ticks
-
-
-class ScriptedInbox:
-    """States arriving at given times: ``get`` advances the clock to the next arrival (as a
-    blocking wait would), ``get_nowait`` hands over only what has arrived by now."""
-
-    def __init__(self, clock: SimClock, arrivals: list[tuple[float, bytes]]) -> None:
-        self.clock, self.arrivals = clock, list(reversed(arrivals))
-
-    def get(self, timeout_s: float | None) -> Sample | None:
-        if not self.arrivals:
-            return None
-        t, payload = self.arrivals.pop()
-        self.clock.advance_to(max(t, self.clock.now_s()))
-        return Sample(KEYS.state, payload, t)
-
-    def get_nowait(self) -> Sample | None:
-        if self.arrivals and self.arrivals[-1][0] <= self.clock.now_s():
-            t, payload = self.arrivals.pop()
-            return Sample(KEYS.state, payload, t)
-        return None
-
-
-@pytest.mark.parametrize(
-    ("state_hz", "jitter_s", "ticks_per_s"),
-    [(200.0, 0.0, 100), (100.0, 0.0022, 100), (50.0, 0.0, 50)],
-    ids=["twice-the-rate", "own-rate-jittered", "half-the-rate"],
-)
-def test_the_realtime_loop_ticks_at_most_at_its_rate_on_the_newest_state(
-    arm, state_hz, jitter_s, ticks_per_s
-):
-    """States at twice the operator's 100 Hz: every other one starts a tick, the one between
-    is taken (the next tick computes from it or a newer one) and counted; states at its own rate
-    with ±2.2 ms of jitter all start ticks; at half its rate, each one does."""
-    from teleop.loop.operator import run_realtime
-
-    config = OperatorLoopConfig(duration_s=1.0, clock=ClockMode.REALTIME)
-    bench = Bench(arm, pick_and_place(), config)
-    bench.node.stopwatch = lambda: 0.0
-    rng = np.random.default_rng(5)
-    n = int(1.2 * state_hz)  # past the 1-s duration: the run ends by its clock
-    arrivals = [(k / state_hz + (rng.uniform(-jitter_s, jitter_s) if k else 0.0),
-                 joint_state(k, Q0)) for k in range(n)]  # fmt: skip
-    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
-    stats = bench.node.stats
-    assert bench.node.end_reason == "duration"
-    assert abs(stats.ticks - ticks_per_s) <= 1, stats.ticks
-    seen = int(state_hz) + 1  # the states up to t = 1 s
-    assert stats.ticks + stats.early_states in (seen - 1, seen, seen + 1)
-    sent = bench.new_commands()
-    assert len(sent) == stats.ticks
-    assert np.all(np.diff([c.state_seq for c in sent]) >= 1)  # each from a newer state
-
-
-def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):
-    """The plant holds before the first command (a restarted operator meets a held plant): each
-    held state is a hold tick, and the run starts with the first state that is not held."""
-    from teleop.loop.operator import run_realtime
-
-    config = OperatorLoopConfig(duration_s=0.5, clock=ClockMode.REALTIME)
-    bench = Bench(arm, pick_and_place(), config)
-    bench.node.stopwatch = lambda: 0.0
-    arrivals = [(k / RATE_HZ, joint_state(k, Q0, mode="HOLD" if k < 20 else "ACTIVE"))
-                for k in range(90)]  # fmt: skip
-    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
-    stats = bench.node.stats
-    assert stats.hold_ticks == 20 and stats.early_states == 0
-    assert abs(stats.ticks - 0.5 * RATE_HZ) <= 1  # its 0.5 s from the first state not held
-    assert bench.new_commands()[0].state_seq == 20

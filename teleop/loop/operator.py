@@ -11,11 +11,8 @@ and ticks the controller on it (the paper's
   path delays it) and the command leaves at t_k;
 * realtime (:func:`run_realtime`): on each arrival it takes the newest state queued (the ones it
   supersedes are counted as ``skipped_states``) and ticks at t = its clock − the clock at the
-  first state, at most once per period (:data:`TICK_EARLY`): a state that arrives before the
-  next tick's slot is taken but starts no tick (``early_states``; a plant publishing faster
-  than the operator's rate), so the next tick computes from the newest; the command is
-  committed at its true send time, after the compute time, so the held-input history holds
-  true send times.
+  first state; the command is committed at its true send time, after the compute time, so the
+  held-input history holds true send times.
 
 Each tick's :class:`~teleop.control.interface.ControlOutput` is checked before it is sent (a
 user's class that returns a wrong shape or a non-finite command is a one-line error, not a
@@ -101,13 +98,6 @@ from teleop.transport.signals import shielded
 START_TOLERANCE_RAD = 0.01
 """Realtime: a first pose farther than this from the reference's start gets a move to it."""
 
-TICK_EARLY = 0.25
-"""Realtime: ticks fall in slots of one period from t = 0, one tick per slot at most; a state may
-start the next slot's tick up to this many periods before the slot. An earlier one starts none:
-the operator commands at its rate when the plant publishes faster (at 200 Hz states and 100 Hz
-it ticks on every other state), and states at its own rate jittered by less than a quarter
-period all start ticks."""
-
 OVERLOAD_PERIODS = 2.0
 """Realtime: a tick that comes more than this many periods after the previous one (the loop
 stalled) is overloaded: D̂ does not adapt on it (the replay would fit the delays of a loop that
@@ -166,8 +156,6 @@ class OperatorStats:
     ``ticks``; in lockstep answered with a NoCommand).
     ``overload_ticks``: realtime ticks on which D̂ did not adapt because the loop had stalled
     (:data:`OVERLOAD_PERIODS`); in ``ticks``.
-    ``early_states``: realtime states taken (the newest) that started no tick, having arrived
-    before the next tick's slot (:data:`TICK_EARLY`).
     ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
     operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
@@ -176,7 +164,6 @@ class OperatorStats:
     ticks: int = 0
     invalid_states: int = 0
     skipped_states: int = 0
-    early_states: int = 0
     out_of_order_states: int = 0
     deadline_misses: int = 0
     hold_ticks: int = 0
@@ -194,7 +181,6 @@ class OperatorStats:
             "ticks": self.ticks,
             "invalid_states": self.invalid_states,
             "skipped_states": self.skipped_states,
-            "early_states": self.early_states,
             "out_of_order_states": self.out_of_order_states,
             "deadline_misses": self.deadline_misses,
             "hold_ticks": self.hold_ticks,
@@ -518,17 +504,13 @@ def _takes_adapt(controller: Controller) -> bool:
 
 
 def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
-    """Tick on arrivals of states, on the newest, at most once per controller period (a state
-    before the next tick's slot starts none: :data:`TICK_EARLY`), until the scenario's
-    duration.
+    """Tick on each arrival of states, on the newest, until the scenario's duration.
 
     Raises:
         TeleopError: no state for ``state_timeout_s``.
     """
     cfg, clock = node.config, node.clock
     origin_s = 0.0  # the operator clock at the first state is t = 0
-    period_s = cfg.controller.period_s
-    next_slot = 0  # the slot of the next tick: t = next_slot periods (slot 0 at the first state)
     while not node.done:
         sample = inbox.get(cfg.state_timeout_s)
         if sample is None:
@@ -544,17 +526,13 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
             sample = inbox.get_nowait()
         if node.done or not taken:
             continue
-        if node.controller is None:  # not started (or holding before the first command)
-            origin_s, next_slot = clock.now_s(), 0
+        if node.controller is None:
+            origin_s = clock.now_s()
             node.go_to_start()
         t = clock.now_s() - origin_s
         if t > node.duration_s:
             node.end_reason = "duration"
             break
-        if t / period_s < next_slot - TICK_EARLY:
-            node.stats.early_states += 1
-            continue
-        next_slot = max(next_slot, round(t / period_s)) + 1
         with shielded():  # a command published is counted before a stop takes effect
             node.tick(t, sent_at_s=lambda t=t, o=origin_s: max(clock.now_s() - o, t + 1e-9))
 
