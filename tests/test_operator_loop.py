@@ -2,7 +2,7 @@
 
 A test plays the link: it publishes StateBatch messages on ``state/lockstep`` (and PlantStatus on
 ``status/plant``) and reads what the :class:`OperatorNode` publishes on ``cmd/raw``. The realtime
-driver (``run_realtime``) waits on a real clock's inbox and is not exercised here.
+driver (``run_realtime``) runs on a scripted inbox that advances a simulated clock.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from teleop.messages import (
     encode,
 )
 from teleop.trajectory import pick_and_place
+from teleop.transport.base import Sample
 from teleop.transport.memory import MemoryBus
 
 KEYS = Keys("test/operator")
@@ -393,3 +394,67 @@ def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
     assert stats.overload_ticks == 1 and stats.deadline_misses == 1
     assert twin.node.stats.overload_ticks == 0
     assert busy.node.report()["overload_ticks"] == stats.overload_ticks
+
+
+class ScriptedInbox:
+    """States arriving at given times: ``get`` advances the clock to the next arrival (as a
+    blocking wait would), ``get_nowait`` hands over only what has arrived by now."""
+
+    def __init__(self, clock: SimClock, arrivals: list[tuple[float, bytes]]) -> None:
+        self.clock, self.arrivals = clock, list(reversed(arrivals))
+
+    def get(self, timeout_s: float | None) -> Sample | None:
+        if not self.arrivals:
+            return None
+        t, payload = self.arrivals.pop()
+        self.clock.advance_to(max(t, self.clock.now_s()))
+        return Sample(KEYS.state, payload, t)
+
+    def get_nowait(self) -> Sample | None:
+        if self.arrivals and self.arrivals[-1][0] <= self.clock.now_s():
+            t, payload = self.arrivals.pop()
+            return Sample(KEYS.state, payload, t)
+        return None
+
+
+def realtime_bench(arm, duration_s: float) -> Bench:
+    bench = Bench(
+        arm, pick_and_place(), OperatorLoopConfig(duration_s=duration_s, clock=ClockMode.REALTIME)
+    )
+    bench.node.stopwatch = lambda: 0.0
+    return bench
+
+
+def test_the_realtime_loop_ticks_on_each_state_until_its_duration(arm):
+    """Jittered 100-Hz states: one tick (and command) per state, each from that state, until
+    the run's 1 s ends by the operator's clock (t = 0 at the first state); states queued together
+    are counted skipped and the newest is used."""
+    from teleop.loop.operator import run_realtime
+
+    bench = realtime_bench(arm, 1.0)
+    rng = np.random.default_rng(5)
+    arrivals = [(k / RATE_HZ + (rng.uniform(-0.002, 0.002) if k else 0.0), joint_state(k, Q0))
+                for k in range(120)]  # fmt: skip
+    arrivals[50] = (arrivals[51][0], arrivals[50][1])  # 50 and 51 arrive together
+    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
+    stats = bench.node.stats
+    assert bench.node.end_reason == "duration"
+    last = max(k for k, (t, _) in enumerate(arrivals) if t - arrivals[0][0] <= 1.0)
+    assert stats.ticks == last and stats.skipped_states == 1  # states 0..last but 50
+    sent = bench.new_commands()
+    assert [c.state_seq for c in sent] == [k for k in range(last + 1) if k != 50]
+
+
+def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):
+    """The plant holds before the first command (a restarted operator meets a held plant): each
+    held state is a hold tick, and the run starts with the first state that is not held."""
+    from teleop.loop.operator import run_realtime
+
+    bench = realtime_bench(arm, 0.5)
+    arrivals = [(k / RATE_HZ, joint_state(k, Q0, mode="HOLD" if k < 20 else "ACTIVE"))
+                for k in range(90)]  # fmt: skip
+    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
+    stats = bench.node.stats
+    assert stats.hold_ticks == 20
+    assert abs(stats.ticks - 0.5 * RATE_HZ) <= 1  # its 0.5 s from the first state not held
+    assert bench.new_commands()[0].state_seq == 20
