@@ -82,7 +82,7 @@ class ArmVisual:
     """
 
     def __init__(self, arm: ArmModel) -> None:
-        """Load the visual geometry: from the cache, or about 1.5 s parsing the COLLADA meshes.
+        """Load the visual geometry: from the cache, or about 2 s parsing the COLLADA meshes.
 
         Args:
             arm: The arm model; its URDF provides the geometry.
