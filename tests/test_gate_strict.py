@@ -115,8 +115,10 @@ def test_future_and_float32_stamps_are_refused_a_normal_command_in_the_same_50_m
         assert (st.future, st.invalid, st.applied) == (1, 1, 1), fates(st)
         assert st.stale == st.out_of_order == st.held == 0
         assert st.mode == "ACTIVE" and st.last_applied_seq == 5
-        state = wait_until(lambda: c.states[-1].last_cmd_seq == 5 and c.states[-1], WAIT_S,
-                           what="a state after the command")  # fmt: skip
+        # the second state that shows it applied: the first may be sampled at the instant the
+        # command arrived, its tau_applied that of the step before (a fresh-clone run saw it)
+        after = lambda: [s for s in c.states if s.last_cmd_seq == 5][1:]  # noqa: E731
+        state = wait_until(lambda: after() and after()[0], WAIT_S, what="states after it")
         assert state.tau_applied[0] == 1.0
 
         # seq jumps: 1000 past the last applied is the most the gate takes
