@@ -58,6 +58,7 @@ each tick as usual).
 
 from __future__ import annotations
 
+import functools
 import inspect
 import time
 from collections.abc import Callable
@@ -498,8 +499,14 @@ def plant_restarted(held: JointState, new: JointState) -> bool:
 def _takes_adapt(controller: Controller) -> bool:
     """Whether it is the built-in controller (or a subclass) whose ``compute`` takes ``adapt``
     (a subclass may override it without)."""
-    return isinstance(controller, DelayAdaptiveController) and (
-        "adapt" in inspect.signature(controller.compute).parameters
+    return _class_takes_adapt(type(controller))
+
+
+@functools.cache
+def _class_takes_adapt(cls: type) -> bool:
+    """:func:`_takes_adapt` per class, so that a tick does not inspect a signature."""
+    return issubclass(cls, DelayAdaptiveController) and (
+        "adapt" in inspect.signature(cls.compute).parameters
     )
 
 

@@ -20,6 +20,7 @@ import json
 import os
 import tempfile
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -56,7 +57,7 @@ class VisualPart:
     size: np.ndarray
 
 
-def cache_dir(env: dict[str, str] | os._Environ = os.environ) -> Path:
+def cache_dir(env: Mapping[str, str] = os.environ) -> Path:
     """Where cached files live (the module's text)."""
     if env.get("TELEOP_CACHE_DIR"):
         return Path(env["TELEOP_CACHE_DIR"])
@@ -97,11 +98,11 @@ def parse_parts(model, urdf_path: Path, package_dir: Path) -> list[VisualPart]:
         model, str(urdf_path), pin.GeometryType.VISUAL, None, [str(package_dir)], loader
     )
     parts = []
+    no_vertices, no_triangles = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
     for go in geometry.geometryObjects:
         g = go.geometry
         kind = type(g).__name__
-        empty_v, empty_t = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
-        vertices, triangles, size = empty_v, empty_t, np.zeros(0)
+        vertices, triangles, size = no_vertices, no_triangles, np.zeros(0)
         if kind.startswith("BVHModel"):
             vertices = (np.asarray(g.vertices(), dtype=np.float64)
                         * np.asarray(go.meshScale)).astype(np.float32)  # fmt: skip
