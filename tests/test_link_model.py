@@ -117,6 +117,38 @@ def test_trace_profile_interpolates_and_holds_ends():
     assert TraceDelay([0.0], [0.3]).delay_at(-1.0) == 0.3
 
 
+def _random_profiles(rng: np.random.Generator):
+    for _ in range(40):
+        t = np.sort(rng.choice(np.arange(-3.0, 9.0, 0.25), size=rng.integers(1, 6), replace=False))
+        d = rng.uniform(0.0, 1.0, size=t.size)
+        yield StepsDelay(tuple(zip(t.tolist(), d.tolist(), strict=True)))
+        yield TraceDelay(t, d, start_s=float(rng.uniform(-2.0, 2.0)))
+        a, b = sorted(rng.uniform(-3.0, 9.0, size=2))
+        yield RampDelay(a, b + 0.01, *rng.uniform(0.0, 1.0, size=2))
+        mean = float(rng.uniform(0.0, 1.0))
+        yield SinusoidDelay(mean, mean * float(rng.uniform()), float(rng.uniform(1.0, 20.0)),
+                            float(rng.uniform(-7.0, 7.0)))  # fmt: skip
+        yield ConstantDelay(float(rng.uniform(0.0, 1.0)))
+
+
+def test_the_largest_delay_of_an_interval_is_exact():
+    """max_delay_s(a, b) is at least every sampled d(t) in [a, b] and is reached: it equals d at
+    an end or at a knot/crest inside, so a fine grid comes within its slope times the step."""
+    rng = np.random.default_rng(7)
+    for p in _random_profiles(rng):
+        a, b = sorted(rng.uniform(-4.0, 10.0, size=2))
+        ts = np.linspace(a, b, 4001)
+        sampled = max(p.delay_at(float(t)) for t in ts)
+        exact = p.max_delay_s(a, b)
+        assert exact >= sampled - 1e-12, p
+        assert exact <= sampled + 1e-3, p  # grid step < 3.6 ms; no crest sharper than 1 s period
+    assert StepsDelay(((0.0, 0.1), (5.0, 0.9), (5.001, 0.1))).max_delay_s(0.0, 10.0) == 0.9
+    assert SinusoidDelay(0.5, 0.2, 4.0).max_delay_s(1.5, 2.5) == pytest.approx(0.5 + 0.2 * math.sin(
+        2 * math.pi * 1.5 / 4.0))  # fmt: skip
+    with pytest.raises(ConfigError):
+        ConstantDelay(0.1).max_delay_s(1.0, 0.0)
+
+
 # -- FIFO and reorder --------------------------------------------------------------------------
 
 

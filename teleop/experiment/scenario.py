@@ -90,9 +90,8 @@ DELAY_CHECK_HORIZON_S = 120.0
 
 
 def max_base_delay_s(config: LinkConfig, horizon_s: float = DELAY_CHECK_HORIZON_S) -> float:
-    """The largest base delay d(t) (jitter aside) over [0, horizon], sampled every 10 ms."""
-    ts = np.arange(0.0, horizon_s + 0.01, 0.01)
-    return float(max(config.profile.delay_at(float(t)) for t in ts))
+    """The largest base delay d(t) (jitter aside) over [0, horizon], exactly."""
+    return config.profile.max_delay_s(0.0, horizon_s)
 
 
 def _case(name: str, delay_s: float, d0_s: float, mode: ControllerMode) -> Scenario:

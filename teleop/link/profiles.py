@@ -1,7 +1,9 @@
 """Base delay profiles d(t): the delay [s] the link imposes on a message sent at time t [s].
 
 Every profile is an immutable value that validates itself (finite parameters, times strictly
-increasing, d(t) >= 0 wherever it can be evaluated) and has one method, ``delay_at(t_s)``. Jitter
+increasing, d(t) >= 0 wherever it can be evaluated) and has two methods: ``delay_at(t_s)``, and
+``max_delay_s(start_s, end_s)``, the exact largest d(t) over a closed interval (each profile is
+piecewise linear or a sinusoid, so its maximum is at an end or at a knot or crest inside). Jitter
 is added on top of d(t) by :mod:`teleop.link.jitter`; the profile itself is deterministic.
 
 Profiles:
@@ -52,6 +54,10 @@ class ConstantDelay:
         """The base delay in [s] for a message sent at ``t_s`` [s]."""
         return self.delay_s
 
+    def max_delay_s(self, start_s: float, end_s: float) -> float:
+        """The largest d(t) in [s] for t in [start_s, end_s]."""
+        return _largest(self, start_s, end_s, ())
+
 
 @dataclass(frozen=True)
 class StepsDelay:
@@ -86,6 +92,10 @@ class StepsDelay:
         """The base delay in [s] for a message sent at ``t_s`` [s]."""
         k = bisect.bisect_right(self.steps, t_s, key=lambda step: step[0]) - 1
         return self.steps[max(k, 0)][1]
+
+    def max_delay_s(self, start_s: float, end_s: float) -> float:
+        """The largest d(t) in [s] for t in [start_s, end_s]."""
+        return _largest(self, start_s, end_s, (t for t, _ in self.steps))
 
 
 @dataclass(frozen=True)
@@ -124,6 +134,10 @@ class RampDelay:
         # Convex combination: never leaves [min, max] of the endpoints, so never negative.
         return (1.0 - frac) * self.from_s + frac * self.to_s
 
+    def max_delay_s(self, start_s: float, end_s: float) -> float:
+        """The largest d(t) in [s] for t in [start_s, end_s]."""
+        return _largest(self, start_s, end_s, (self.start_s, self.end_s))
+
 
 @dataclass(frozen=True)
 class SinusoidDelay:
@@ -159,6 +173,13 @@ class SinusoidDelay:
             2.0 * math.pi * t_s / self.period_s + self.phase_rad
         )
         return max(0.0, d)  # rounding at amplitude_s == mean_s can give -1e-17
+
+    def max_delay_s(self, start_s: float, end_s: float) -> float:
+        """The largest d(t) in [s] for t in [start_s, end_s]."""
+        # Crests at 2π t / period + phase = π/2 + 2πk; the first one at or after start_s:
+        first = (0.25 - self.phase_rad / (2.0 * math.pi)) * self.period_s
+        crest = first + math.ceil((start_s - first) / self.period_s) * self.period_s
+        return _largest(self, start_s, end_s, (crest,))
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,6 +226,13 @@ class TraceDelay:
         """The base delay in [s] for a message sent at ``t_s`` [s]."""
         return float(np.interp(t_s - self.start_s, self.t_s, self.delay_s))
 
+    def max_delay_s(self, start_s: float, end_s: float) -> float:
+        """The largest d(t) in [s] for t in [start_s, end_s]."""
+        t = self.t_s + self.start_s
+        inside = self.delay_s[(t >= start_s) & (t <= end_s)]
+        ends = max(self.delay_at(start_s), self.delay_at(end_s))
+        return max(ends, float(inside.max())) if inside.size else ends
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TraceDelay):
             return NotImplemented
@@ -215,6 +243,14 @@ class TraceDelay:
         )
 
     __hash__ = None  # type: ignore[assignment]
+
+
+def _largest(profile, start_s: float, end_s: float, knots) -> float:
+    """max d(t) over the interval's two ends and the given knots that fall inside it."""
+    if not end_s >= start_s:
+        raise ConfigError("end_s", end_s, f"must be >= start_s={start_s}")
+    times = [start_s, end_s, *(t for t in knots if start_s <= t <= end_s)]
+    return max(profile.delay_at(t) for t in times)
 
 
 def _float_array(field: str, value: object) -> np.ndarray:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import functools
 import types
 import typing
 from collections.abc import Callable, Collection, Iterator
@@ -87,14 +88,16 @@ def _walk(cls: type, obj: object = None, prefix: str = "") -> Iterator[_Leaf]:
             yield _Leaf(prefix + f.name, _name(f), f.metadata.get(_KEY), hints[f.name], value)
 
 
-def _leaves(cls: type, flagged: bool = True) -> list[_Leaf]:
-    """The leaf fields of ``cls`` (nested configs flattened); TypeError: a flag named twice."""
+@functools.cache
+def _leaves(cls: type, flagged: bool = True) -> tuple[_Leaf, ...]:
+    """The leaf fields of ``cls`` (nested configs flattened); TypeError: a flag named twice.
+    Cached: a class's fields and defaults do not change, and the walk resolves type hints."""
     leaves, seen = list(_walk(cls)), {}
     for leaf in leaves:
         if leaf.name is not None and seen.setdefault(leaf.name, leaf.path) != leaf.path:
             raise TypeError(f"{cls.__name__}: flag {leaf.name} is both {seen[leaf.name]} and "
                             f"{leaf.path}")  # fmt: skip
-    return [leaf for leaf in leaves if leaf.name is not None or not flagged]
+    return tuple(leaf for leaf in leaves if leaf.name is not None or not flagged)
 
 
 def flag_text(value: object) -> str:
