@@ -7,8 +7,9 @@ traceback reaches the user for an expected failure.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, MutableMapping, Sequence
 
 from teleop.errors import TeleopError
 
@@ -99,8 +100,21 @@ def run_reporting_errors(prog: str, func: Callable[[argparse.Namespace], object]
         return 130
 
 
+#: Threads OpenBLAS may start, unless the environment says otherwise. The arm's matrices are
+#: 7 × 7: BLAS threads never split that work, yet the pool costs ~0.1 s of CPU at start-up and
+#: its idle threads spin beside the control loop (docs/numerics.md, "Threads").
+BLAS_THREADS = "1"
+
+
+def single_threaded_blas(environ: MutableMapping[str, str] = os.environ) -> None:
+    """Default OPENBLAS_NUM_THREADS to :data:`BLAS_THREADS`; it must run before NumPy is
+    imported (OpenBLAS reads it once, at load), and children started later inherit it."""
+    environ.setdefault("OPENBLAS_NUM_THREADS", BLAS_THREADS)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``teleop`` command line; returns the exit status."""
+    single_threaded_blas()
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         parser = build_parser(argv[0] if argv else None)

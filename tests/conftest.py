@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from teleop.cli import single_threaded_blas
 from teleop.robot import load_arm
 
 _made_dir: str | None = None  # the run's folder, made by this process (the xdist controller)
@@ -24,6 +25,7 @@ def pytest_configure(config):
     unless one is set: empty, as on a fresh machine, so the first 3D arm of the run parses the
     meshes and the later ones read them back."""
     global _made_dir
+    single_threaded_blas()  # as every `teleop` process does; pytest-xdist's workers inherit it
     if "TELEOP_TEST_RUN_DIR" not in os.environ:
         _made_dir = os.environ["TELEOP_TEST_RUN_DIR"] = tempfile.mkdtemp(prefix="teleop-test-")
         os.environ.setdefault("TELEOP_CACHE_DIR", os.path.join(_made_dir, "cache"))

@@ -41,6 +41,22 @@ def test_operator_is_the_standard_library_module_from_the_repo_root():
     assert not (REPO / "operator.py").exists()
 
 
+def test_blas_is_single_threaded_unless_the_user_says_otherwise():
+    """main() sets the default before anything imports NumPy (which reads it once, at load):
+    the entry module must not import NumPy itself; a value the user set is kept."""
+    code = ("import os, sys, teleop.cli\n"
+            "assert 'numpy' not in sys.modules\n"
+            "try:\n    teleop.cli.main(['link', '--help'])\nexcept SystemExit:\n    pass\n"
+            "print(os.environ['OPENBLAS_NUM_THREADS'])")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    for given, want in ((None, "1"), ("2", "2")):
+        if given is not None:
+            env["OPENBLAS_NUM_THREADS"] = given
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True)  # fmt: skip
+        assert out.stdout.splitlines()[-1] == want
+
+
 def test_console_script_is_installed():
     exe = Path(sys.executable).with_name("teleop")
     out = subprocess.run([str(exe), "--help"], capture_output=True, text=True)
