@@ -11,23 +11,28 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= recordings
 
-.PHONY: demo test experiments lint clean
+.PHONY: demo test experiments kernel lint clean
 
 $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[dev,kernel]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+# The compiled RK4 loop, built once per source (a no-op when built); where it cannot be built
+# (no C++ compiler), one line says why and the NumPy loop runs instead.
+kernel: $(STAMP)
+	-$(BIN)/python -m teleop.control.kernel build
+
+demo: kernel
 	$(BIN)/teleop demo --out $(OUT)
 
-experiments: $(STAMP)
+experiments: kernel
 	$(BIN)/teleop experiment paper-under --out $(OUT)
 	$(BIN)/teleop experiment paper-over --out $(OUT)
 	$(BIN)/teleop experiment paper-fixed --out $(OUT)
 
-test: $(STAMP)
+test: kernel
 	$(BIN)/python -m pytest -q -n 3 --dist worksteal
 
 lint: $(STAMP)

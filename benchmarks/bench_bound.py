@@ -28,8 +28,10 @@ from contextlib import contextmanager
 import numpy as np
 import pinocchio as pin
 
+from teleop.control import kernel
 from teleop.control.controller import DelayAdaptiveController, gravity_hold
 from teleop.control.history import HeldInputHistory
+from teleop.control.integrate import workspace
 from teleop.control.predictor import predict
 from teleop.experiment.in_process import run
 from teleop.experiment.scenario import preset, with_estimator
@@ -71,19 +73,24 @@ class CountingPin:
 
 
 @contextmanager
-def counting(counts: Counter):
-    """Every loaded ``teleop`` module that calls ``pin.*`` calls the counting stand-in."""
+def counting(counts: Counter, arm):
+    """Every loaded ``teleop`` module that calls ``pin.*`` calls the counting stand-in, and the
+    arm's RK4 workspace runs its NumPy loop, whose ``aba`` calls can be counted (the compiled
+    kernel makes the very same calls, in C++)."""
     proxy = CountingPin(counts)
     patched = [
         m
         for n, m in list(sys.modules.items())
         if n.startswith("teleop") and getattr(m, "pin", None) is pin
     ]
+    ws = workspace(arm)
+    compiled, ws.kernel = ws.kernel, None
     for m in patched:
         m.pin = proxy
     try:
         yield
     finally:
+        ws.kernel = compiled
         for m in patched:
             m.pin = pin
 
@@ -165,7 +172,7 @@ def bench_prediction(arm, costs, horizon_s: float = 0.9, repeat: int = 300):
     history = synthetic_history(arm, q0, 1.0, 0.01)
     x = np.concatenate((q0, 0.1 * np.ones(7)))
     counts: Counter = Counter()
-    with counting(counts):
+    with counting(counts, arm):
         predict(arm, x, 1.0, horizon_s, history, 0.01)
 
     def work():
@@ -180,7 +187,7 @@ def bench_plant_step(arm, costs, steps: int = 10, repeat: int = 1000):
     """A 1-kHz physics step of the plant (INIT: the holding controller acts each step)."""
     q0 = pick_and_place().derivative(0.0, 0)
     counts: Counter = Counter()
-    with counting(counts):
+    with counting(counts, arm):
         p = Plant(arm, q0)
         p.run_until(steps * p.dynamics.config.dt_s)
     step_counts = Counter({k: n / steps for k, n in counts.items()})
@@ -215,7 +222,7 @@ def count_paper_under(arm):
 
     DelayAdaptiveController.compute = compute
     try:
-        with counting(counts):
+        with counting(counts, arm):
             paper_under(arm)
     finally:
         DelayAdaptiveController.compute = original
@@ -271,6 +278,8 @@ def main() -> None:
     print("Pinocchio cost per call from Python [µs]: "
           + ", ".join(f"{k} {v:.3f}" for k, v in costs.items()))  # fmt: skip
     print(f"aba cost: {costs['aba']:.3f} µs/call (each ratio below uses aba timed beside it)")
+    loop = "the compiled kernel" if workspace(arm).kernel is not None else "NumPy"
+    print(f"RK4 loop: {loop} (TELEOP_KERNEL={kernel.mode()})")
 
     t, c, ratio = bench_prediction(arm, costs)
     print(f"prediction 0.9 s: {t:7.1f} µs for {fmt_counts(c)} "

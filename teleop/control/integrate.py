@@ -6,7 +6,9 @@ floating-point operations in the same order (so the results agree bit for bit) w
 allocating: the four stages live in one preallocated (4, 21) array whose row i is
 [q_i, q̇_i, q̈_i], so that row i's first 14 entries are the stage state Y_i = [q_i, q̇_i] and its
 last 14 the stage slope K_i = f0(Y_i) = [q̇_i, q̈_i], both as views, and every vector operation
-writes into a buffer.
+writes into a buffer. When the compiled kernel is built (:mod:`teleop.control.kernel`), the
+workspace's steps run there instead, on the same array, with the same operations in the same
+order and Pinocchio's same ``aba``: the result is again the same bit for bit.
 """
 
 from __future__ import annotations
@@ -18,10 +20,13 @@ from weakref import WeakKeyDictionary
 import numpy as np
 import pinocchio as pin
 
+from teleop.control import kernel
 from teleop.control.history import Segment
 from teleop.robot.arm import NQ, ArmModel
 
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+_PLAN_START = 256  # segments the kernel's plan holds before it grows
 
 
 def rk4_step(f: Dynamics, x: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
@@ -83,6 +88,13 @@ class Rk4Workspace:
         self.h_set: float | None = None  # the h that c, h and h6 hold
         self.k12 = b[1:3, NQ:]  # [k2; k3], (2, 14)
         self.twice = np.empty((2, 2 * NQ))
+        lib = kernel.library()
+        self.kernel = None if lib is None else kernel.Rk4Kernel(lib, arm.model, self.damping)
+        # The kernel's plan: segment s holds u_s for n_s steps of h_s; grown when a plan is
+        # longer (a prediction's is one segment per command period in the horizon).
+        self._plan_u = np.empty((_PLAN_START, NQ))
+        self._plan_h = np.empty(_PLAN_START)
+        self._plan_n = np.empty(_PLAN_START, dtype=np.int64)
 
     def load(self, x: np.ndarray) -> None:
         """Set the state to ``x`` = [q, q̇] (14,)."""
@@ -94,7 +106,31 @@ class Rk4Workspace:
 
     def run(self, plan: Iterable[tuple[np.ndarray, float, int]]) -> None:
         """For each (u, h, n) of ``plan`` in turn, ``n`` RK4 steps of length ``h`` under the
-        held input ``u`` (7,), in place."""
+        held input ``u`` (7,), in place: in the compiled kernel if it is loaded, else in NumPy
+        (the same operations in the same order)."""
+        if self.kernel is None:
+            self.run_numpy(plan)
+            return
+        us, hs, ns = self._plan_u, self._plan_h, self._plan_n
+        k = 0
+        for u, h, n in plan:
+            if k == hs.shape[0]:
+                us, hs, ns = self._grow()
+            us[k] = u
+            hs[k] = h
+            ns[k] = n
+            k += 1
+        self.kernel.run(self.rows, us, hs, ns, k)
+
+    def _grow(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        size = 2 * self._plan_h.shape[0]
+        self._plan_u = np.concatenate([self._plan_u, np.empty_like(self._plan_u)])
+        self._plan_h = np.resize(self._plan_h, size)
+        self._plan_n = np.resize(self._plan_n, size)
+        return self._plan_u, self._plan_h, self._plan_n
+
+    def run_numpy(self, plan: Iterable[tuple[np.ndarray, float, int]]) -> None:
+        """:meth:`run` in NumPy, whether or not the kernel is loaded."""
         mul, add, sub, aba = np.multiply, np.add, np.subtract, pin.aba
         model, data, d, tau, tmp, acc = (
             self.model,

@@ -1,0 +1,214 @@
+"""The compiled RK4 stage loop (``rk4_kernel.cpp``): how it is built, found and loaded.
+
+:class:`teleop.control.integrate.Rk4Workspace` runs its RK4 steps either in NumPy or, when the
+library has been built, in this kernel: the same operations in the same order around the same
+Pinocchio ``aba`` (the library's own compiled instance), so both give the same result bit for bit
+(``tests/test_kernel.py``); the kernel only removes the ~1.5 µs of Python calls per stage.
+
+Building needs a C++17 compiler (``$CXX``, else ``c++``) and the Eigen headers
+(``cmeel-eigen``, a ``dev`` extra); Pinocchio's headers and library come with ``pin``. The
+Makefile's install step runs ``python -m teleop.control.kernel build``; when it cannot build, it
+says why in one line and the NumPy loop is used. The library is written next to this module,
+named by a hash of its source, the Pinocchio version and the flags, so a stale build is never
+loaded.
+
+``$TELEOP_KERNEL`` chooses: ``auto`` (default: the kernel if built), ``numpy`` (never the
+kernel), ``required`` (an error if it is not built: for the test suite and benchmarks).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from teleop.errors import TeleopError
+
+SOURCE = Path(__file__).with_name("rk4_kernel.cpp")
+VERSION = 1  # teleop_rk4_version() of the source; a library that says otherwise is refused
+FLAGS = ("-O2", "-std=c++17", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG",
+         "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
+         "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
+         "-DBOOST_FUSION_INVOKE_MAX_ARITY=12")  # fmt: skip
+"""-ffp-contract=off: no fused multiply-add, as NumPy's separate multiply and add. The defines
+are those Pinocchio's CMake package gives its users; the template-instantiation one makes
+``aba`` the instance compiled in Pinocchio's library rather than one compiled here."""
+
+MODES = ("auto", "numpy", "required")
+
+
+class KernelError(TeleopError):
+    """The kernel was required but is not built, or does not load."""
+
+
+def _prefix() -> Path:
+    """The cmeel prefix that holds Pinocchio's headers and libraries."""
+    import pinocchio
+
+    for parent in Path(pinocchio.__file__).resolve().parents:
+        if parent.name == "cmeel.prefix":
+            return parent
+    raise KernelError(f"no cmeel.prefix above {pinocchio.__file__}")
+
+
+def _key() -> str:
+    import pinocchio
+
+    text = SOURCE.read_bytes() + pinocchio.__version__.encode() + " ".join(FLAGS).encode()
+    return hashlib.sha256(text).hexdigest()[:16]
+
+
+def library_path() -> Path:
+    """Where the library for this source, Pinocchio and flags is (or would be) built."""
+    return SOURCE.with_name(f"_rk4_kernel-{_key()}.so")
+
+
+def build(force: bool = False) -> Path:
+    """Compile the kernel next to this module (atomically), unless it is built already (or
+    ``force``); returns the library's path.
+
+    Raises:
+        KernelError: no compiler, no Eigen headers, or the compiler failed (its last line).
+    """
+    out = library_path()
+    if out.is_file() and not force:
+        return out
+    cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+    if not cxx:
+        raise KernelError("no C++ compiler ($CXX, c++ or g++) on PATH")
+    prefix = _prefix()
+    include = prefix / "include"
+    eigen = include / "eigen3"
+    if not (eigen / "Eigen" / "Core").is_file():
+        raise KernelError(f"no Eigen headers in {eigen} (pip install cmeel-eigen)")
+    lib = prefix / "lib"
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        part = Path(tmp) / out.name
+        cmd = [cxx, *FLAGS, f"-I{include}", f"-I{eigen}", str(SOURCE), "-o", str(part),
+               f"-L{lib}", "-lpinocchio_default", f"-Wl,-rpath,{lib}"]  # fmt: skip
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode != 0:
+            lines = done.stderr.strip().splitlines() or ["(no output)"]
+            first = next((line for line in lines if "error" in line), lines[-1])
+            raise KernelError(f"{Path(cxx).name} failed: {first}")
+        os.replace(part, out)
+    return out
+
+
+def mode(env: Mapping[str, str] = os.environ) -> str:
+    """``$TELEOP_KERNEL``, checked."""
+    value = env.get("TELEOP_KERNEL", "auto")
+    if value not in MODES:
+        raise KernelError(f"TELEOP_KERNEL={value!r}: must be one of {', '.join(MODES)}")
+    return value
+
+
+@cache
+def library() -> ctypes.CDLL | None:
+    """The loaded kernel, or None (not built, or ``$TELEOP_KERNEL`` is ``numpy``).
+
+    Raises:
+        KernelError: ``$TELEOP_KERNEL`` is ``required`` and the kernel is not there, or a
+            library is there but does not load or is of another version.
+    """
+    chosen = mode()
+    if chosen == "numpy":
+        return None
+    path = library_path()
+    if not path.is_file():
+        if chosen == "required":
+            raise KernelError(f"TELEOP_KERNEL=required but {path.name} is not built "
+                              "(python -m teleop.control.kernel build)")  # fmt: skip
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError as exc:
+        raise KernelError(f"{path.name} does not load: {exc}") from None
+    if lib.teleop_rk4_version() != VERSION:
+        raise KernelError(f"{path.name} is version {lib.teleop_rk4_version()}, want {VERSION}")
+    p, i64 = ctypes.c_void_p, ctypes.c_int64
+    lib.teleop_rk4_new.restype = p
+    lib.teleop_rk4_new.argtypes = [ctypes.c_int, p, p, p, p, p, p]
+    lib.teleop_rk4_free.argtypes = [p]
+    lib.teleop_rk4_free.restype = None
+    lib.teleop_rk4_run.argtypes = [p, p, p, p, p, i64]
+    lib.teleop_rk4_run.restype = None
+    return lib
+
+
+def _ptr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+class Rk4Kernel:
+    """The kernel's model of one arm: a revolute-Z chain rebuilt from the Pinocchio model's own
+    numbers (placements, inertias, gravity, armature), plus the arm's damping.
+
+    Args:
+        lib: The loaded library (:func:`library`).
+        model: The arm's Pinocchio model.
+        damping: Viscous damping d, (7,), in [N·m·s/rad].
+
+    Raises:
+        KernelError: the model is not a chain of 7 revolute-Z joints.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, model, damping: np.ndarray) -> None:
+        names = [j.shortname() for j in model.joints[1:]]
+        if model.njoints != 8 or any(n != "JointModelRZ" for n in names):
+            raise KernelError(f"the kernel takes 7 revolute-Z joints, not {names}")
+        parents = np.array(model.parents, dtype=np.int32)
+        placements = np.array(
+            [np.r_[m.rotation.ravel(), m.translation] for m in model.jointPlacements[1:]]
+        )
+        inertias = np.array([np.r_[y.mass, y.lever, y.inertia.ravel()] for y in model.inertias[1:]])
+        gravity = np.array(model.gravity.linear, dtype=float)
+        armature = np.array(model.armature, dtype=float)
+        d = np.array(damping, dtype=float)
+        self._lib = lib
+        self._handle = lib.teleop_rk4_new(
+            model.njoints, _ptr(parents), _ptr(placements), _ptr(inertias), _ptr(gravity),
+            _ptr(armature), _ptr(d),
+        )  # fmt: skip
+        if not self._handle:
+            raise KernelError("the kernel refused the model")
+
+    def run(self, rows: np.ndarray, u: np.ndarray, h: np.ndarray, n: np.ndarray, k: int) -> None:
+        """``k`` segments (u (k, 7), h (k,), n (k,) int64, all C-contiguous) on ``rows``."""
+        self._lib.teleop_rk4_run(self._handle, _ptr(rows), _ptr(u), _ptr(h), _ptr(n), k)
+
+    def __del__(self) -> None:
+        handle, self._handle = getattr(self, "_handle", None), None
+        if handle:
+            self._lib.teleop_rk4_free(handle)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m teleop.control.kernel build|where``: build the kernel, or say where it is."""
+    args = sys.argv[1:] if argv is None else argv
+    if args not in (["build"], ["where"]):
+        print("usage: python -m teleop.control.kernel build|where", file=sys.stderr)
+        return 2
+    try:
+        if args == ["where"]:
+            path = library_path()
+            print(f"{path} ({'built' if path.is_file() else 'not built'})")
+            return 0
+        print(f"teleop: RK4 kernel built: {build()}")
+    except KernelError as exc:
+        print(f"teleop: RK4 kernel not built, the NumPy loop will run: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""The compiled RK4 loop (teleop.control.kernel) against the NumPy loop it replaces.
+
+`make test`'s install step builds the kernel wherever it can be built (a C++ compiler and the
+Eigen headers); where it can, the kernel must be there (the first test), so the comparisons
+below do not skip.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from teleop.control import kernel
+from teleop.control.integrate import Rk4Workspace
+
+lib = kernel.library()
+needs_kernel = pytest.mark.skipif(lib is None, reason="the kernel is not built (TELEOP_KERNEL)")
+
+
+def _plans(rng: np.random.Generator, arm):
+    """Plans as the predictor, the replay and the plant make them: many short held segments,
+    a few long ones split into substeps, single plant steps; inputs around gravity holding."""
+    q0 = 0.5 * (arm.lower_limit_rad + arm.upper_limit_rad)
+    g = arm.gravity(q0)
+    for _ in range(20):
+        k = int(rng.integers(1, 120))
+        yield [(g + rng.normal(0.0, 5.0, 7), float(rng.uniform(1e-4, 0.01)),
+                int(rng.integers(1, 4))) for _ in range(k)]  # fmt: skip
+    yield [(g, 0.001, 1)]
+    yield [(g * 0.0, 0.01, 90)]
+
+
+def test_the_kernel_is_built_wherever_it_can_be():
+    can = (
+        shutil.which("c++") is not None
+        and (kernel._prefix() / "include/eigen3/Eigen/Core").is_file()
+    )
+    if can and kernel.mode() != "numpy":
+        assert lib is not None, "not built: python -m teleop.control.kernel build"
+
+
+@needs_kernel
+def test_the_kernel_is_the_numpy_loop_bit_for_bit(arm):
+    rng = np.random.default_rng(3)
+    compiled, numpy_loop = Rk4Workspace(arm), Rk4Workspace(arm)
+    assert compiled.kernel is not None
+    q0 = 0.5 * (arm.lower_limit_rad + arm.upper_limit_rad)
+    for plan in _plans(rng, arm):
+        x = np.r_[q0 + rng.normal(0.0, 0.3, 7), rng.normal(0.0, 0.5, 7)]
+        compiled.load(x)
+        numpy_loop.load(x)
+        compiled.run(plan)
+        numpy_loop.run_numpy(plan)
+        # every stage of the last step too: the plant checks their joint limits
+        np.testing.assert_array_equal(compiled.rows, numpy_loop.rows)
+        assert np.isfinite(compiled.rows).all()
+
+
+@needs_kernel
+def test_a_plan_longer_than_the_buffers_grows_them(arm):
+    ws, ref = Rk4Workspace(arm), Rk4Workspace(arm)
+    plan = [(arm.gravity(np.zeros(7)) * (1 + 1e-3 * i), 1e-3, 1) for i in range(1000)]
+    ws.load(np.zeros(14))
+    ref.load(np.zeros(14))
+    ws.run(plan)
+    ref.run_numpy(plan)
+    np.testing.assert_array_equal(ws.rows, ref.rows)
+
+
+def test_numpy_mode_never_loads_the_kernel():
+    code = ("from teleop.control import kernel; from teleop.robot import load_arm; "
+            "from teleop.control.integrate import Rk4Workspace; "
+            "print(kernel.library(), Rk4Workspace(load_arm()).kernel)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "TELEOP_KERNEL": "numpy"})  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["None", "None"]
+
+
+def test_a_bad_mode_is_refused():
+    with pytest.raises(kernel.KernelError, match="TELEOP_KERNEL"):
+        kernel.mode({"TELEOP_KERNEL": "fast"})
+    assert kernel.mode({}) == "auto"
+
+
+def test_the_library_name_changes_with_the_source(tmp_path, monkeypatch):
+    """An edited source gets a new library name, so a stale build is never loaded."""
+    before = kernel.library_path().name
+    edited = tmp_path / kernel.SOURCE.name
+    edited.write_bytes(kernel.SOURCE.read_bytes() + b"\n// edited\n")
+    monkeypatch.setattr(kernel, "SOURCE", edited)
+    assert kernel.library_path().name != before
