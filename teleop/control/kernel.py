@@ -123,7 +123,7 @@ def library() -> ctypes.CDLL | None:
     chosen = mode()
     if chosen == "numpy":
         return None
-    path = library_path()
+    path = library_path() if SOURCE.is_file() else SOURCE  # an install without the source
     if not path.is_file():
         if chosen == "required":
             raise KernelError(f"TELEOP_KERNEL=required but {path.name} is not built "
