@@ -62,6 +62,32 @@ def test_the_kernel_is_the_numpy_loop_bit_for_bit(arm):
 
 
 @needs_kernel
+def test_the_plants_limit_checked_step_is_the_numpy_one(arm):
+    """Inside, on and beyond the limits (and NaN): the same verdict and the same stages."""
+    rng = np.random.default_rng(5)
+    compiled, numpy_loop = Rk4Workspace(arm), Rk4Workspace(arm)
+    numpy_loop.kernel = None
+    lo, hi = arm.lower_limit_rad, arm.upper_limit_rad
+    verdicts = set()
+    for i in range(300):
+        q = rng.uniform(lo - 0.05, hi + 0.05) if i % 3 else rng.uniform(lo, hi)
+        if i % 50 == 7:
+            q = hi.copy()  # on the limit: inside (closed)
+        if i == 11:
+            q[2] = np.nan
+        x = np.r_[q, rng.normal(0.0, 3.0, 7)]
+        u = arm.gravity(np.clip(q, lo, hi)) + rng.normal(0.0, 20.0, 7)
+        h = float(rng.choice([1e-3, 4e-4]))
+        compiled.load(x)
+        numpy_loop.load(x)
+        verdict = compiled.plant_step(u, h)
+        assert verdict == numpy_loop.plant_step(u, h)
+        np.testing.assert_array_equal(compiled.rows, numpy_loop.rows)
+        verdicts.add(verdict)
+    assert verdicts == {True, False}
+
+
+@needs_kernel
 def test_a_plan_longer_than_the_buffers_grows_them(arm):
     ws, ref = Rk4Workspace(arm), Rk4Workspace(arm)
     plan = [(arm.gravity(np.zeros(7)) * (1 + 1e-3 * i), 1e-3, 1) for i in range(1000)]

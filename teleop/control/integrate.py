@@ -26,8 +26,6 @@ from teleop.robot.arm import NQ, ArmModel
 
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-_PLAN_START = 256  # segments the kernel's plan holds before it grows
-
 
 def rk4_step(f: Dynamics, x: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
     """One classical Runge-Kutta step of ẋ = f(x, u) with u held over the step.
@@ -89,12 +87,11 @@ class Rk4Workspace:
         self.k12 = b[1:3, NQ:]  # [k2; k3], (2, 14)
         self.twice = np.empty((2, 2 * NQ))
         lib = kernel.library()
-        self.kernel = None if lib is None else kernel.Rk4Kernel(lib, arm.model, self.damping)
-        # The kernel's plan: segment s holds u_s for n_s steps of h_s; grown when a plan is
-        # longer (a prediction's is one segment per command period in the horizon).
-        self._plan_u = np.empty((_PLAN_START, NQ))
-        self._plan_h = np.empty(_PLAN_START)
-        self._plan_n = np.empty(_PLAN_START, dtype=np.int64)
+        self.kernel = (
+            None
+            if lib is None
+            else kernel.Rk4Kernel(lib, arm.model, self.damping, b, self.lower, self.upper)
+        )
 
     def load(self, x: np.ndarray) -> None:
         """Set the state to ``x`` = [q, q̇] (14,)."""
@@ -110,24 +107,8 @@ class Rk4Workspace:
         (the same operations in the same order)."""
         if self.kernel is None:
             self.run_numpy(plan)
-            return
-        us, hs, ns = self._plan_u, self._plan_h, self._plan_n
-        k = 0
-        for u, h, n in plan:
-            if k == hs.shape[0]:
-                us, hs, ns = self._grow()
-            us[k] = u
-            hs[k] = h
-            ns[k] = n
-            k += 1
-        self.kernel.run(self.rows, us, hs, ns, k)
-
-    def _grow(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        size = 2 * self._plan_h.shape[0]
-        self._plan_u = np.concatenate([self._plan_u, np.empty_like(self._plan_u)])
-        self._plan_h = np.resize(self._plan_h, size)
-        self._plan_n = np.resize(self._plan_n, size)
-        return self._plan_u, self._plan_h, self._plan_n
+        else:
+            self.kernel.run(plan)
 
     def run_numpy(self, plan: Iterable[tuple[np.ndarray, float, int]]) -> None:
         """:meth:`run` in NumPy, whether or not the kernel is loaded."""
@@ -195,6 +176,16 @@ class Rk4Workspace:
         np.less_equal(q, self.upper, ins[0])
         np.greater_equal(q, self.lower, ins[1])
         return np.count_nonzero(ins) == ins.size  # ins.all(), without its Python wrapper
+
+    def plant_step(self, u: np.ndarray, h: float) -> bool:
+        """``inside_limits(False)``, then ``steps(u, h, 1)`` and ``inside_limits(True)``: one
+        step if the state lies within the limits; whether it and every stage did."""
+        if self.kernel is not None:
+            return self.kernel.plant_step(u, h)
+        if not self.inside_limits(stages=False):
+            return False
+        self.steps(u, h, 1)
+        return self.inside_limits(stages=True)
 
     def held(self, segments: Sequence[Segment], max_step_s: float) -> None:
         """Integrate across consecutive held-input segments, as :func:`integrate_held`."""

@@ -34,7 +34,7 @@ import numpy as np
 from teleop.errors import TeleopError
 
 SOURCE = Path(__file__).with_name("rk4_kernel.cpp")
-VERSION = 1  # teleop_rk4_version() of the source; a library that says otherwise is refused
+VERSION = 2  # teleop_rk4_version() of the source; a library that says otherwise is refused
 FLAGS = ("-O2", "-std=c++17", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG",
          "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
          "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
@@ -101,6 +101,9 @@ def build(force: bool = False) -> Path:
             first = next((line for line in lines if "error" in line), lines[-1])
             raise KernelError(f"{Path(cxx).name} failed: {first}")
         os.replace(part, out)
+    for stale in out.parent.glob("_rk4_kernel-*.so"):  # builds of older sources
+        if stale != out:
+            stale.unlink(missing_ok=True)
     return out
 
 
@@ -142,6 +145,8 @@ def library() -> ctypes.CDLL | None:
     lib.teleop_rk4_free.restype = None
     lib.teleop_rk4_run.argtypes = [p, p, p, p, p, i64]
     lib.teleop_rk4_run.restype = None
+    lib.teleop_rk4_plant_step.argtypes = [p, p, p, ctypes.c_double, p, p]
+    lib.teleop_rk4_plant_step.restype = ctypes.c_int
     return lib
 
 
@@ -150,22 +155,30 @@ def _ptr(a: np.ndarray) -> int:
 
 
 class Rk4Kernel:
-    """The kernel's model of one arm: a revolute-Z chain rebuilt from the Pinocchio model's own
-    numbers (placements, inertias, gravity, armature), plus the arm's damping.
+    """The kernel's model of one arm, bound to a workspace's stage array.
+
+    The model is a revolute-Z chain rebuilt from the Pinocchio model's own numbers (placements,
+    inertias, gravity, armature); the arrays it works on are the caller's ``rows`` and limits
+    and its own plan buffers, their addresses taken once.
 
     Args:
         lib: The loaded library (:func:`library`).
         model: The arm's Pinocchio model.
         damping: Viscous damping d, (7,), in [N·m·s/rad].
+        rows: The workspace's (4, 21) C-contiguous float64 stage array, updated in place.
+        lower, upper: Joint position limits, (7,), in [rad].
 
     Raises:
         KernelError: the model is not a chain of 7 revolute-Z joints.
     """
 
-    def __init__(self, lib: ctypes.CDLL, model, damping: np.ndarray) -> None:
+    def __init__(self, lib: ctypes.CDLL, model, damping: np.ndarray, rows: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray) -> None:  # fmt: skip
         names = [j.shortname() for j in model.joints[1:]]
         if model.njoints != 8 or any(n != "JointModelRZ" for n in names):
             raise KernelError(f"the kernel takes 7 revolute-Z joints, not {names}")
+        if rows.shape != (4, 21) or rows.dtype != np.float64 or not rows.flags.c_contiguous:
+            raise KernelError("rows must be a C-contiguous (4, 21) float64 array")
         parents = np.array(model.parents, dtype=np.int32)
         placements = np.array(
             [np.r_[m.rotation.ravel(), m.translation] for m in model.jointPlacements[1:]]
@@ -181,15 +194,53 @@ class Rk4Kernel:
         )  # fmt: skip
         if not self._handle:
             raise KernelError("the kernel refused the model")
+        self._rows = rows  # kept alive: the kernel writes to it through its address
+        self._limits = np.array([lower, upper], dtype=float)
+        self._u = np.empty(7)
+        self._run_fn, self._step_fn = lib.teleop_rk4_run, lib.teleop_rk4_plant_step
+        self._rows_p, self._u_p = _ptr(rows), _ptr(self._u)
+        self._lower_p, self._upper_p = _ptr(self._limits[0]), _ptr(self._limits[1])
+        self._size = 0
+        self._grow(_PLAN_START)
 
-    def run(self, rows: np.ndarray, u: np.ndarray, h: np.ndarray, n: np.ndarray, k: int) -> None:
-        """``k`` segments (u (k, 7), h (k,), n (k,) int64, all C-contiguous) on ``rows``."""
-        self._lib.teleop_rk4_run(self._handle, _ptr(rows), _ptr(u), _ptr(h), _ptr(n), k)
+    def _grow(self, size: int) -> None:
+        self._plan_u = np.empty((size, 7))
+        self._plan_h = np.empty(size)
+        self._plan_n = np.empty(size, dtype=np.int64)
+        self._plan_p = (_ptr(self._plan_u), _ptr(self._plan_h), _ptr(self._plan_n))
+        self._size = size
+
+    def run(self, plan) -> None:
+        """For each (u, h, n) of ``plan`` in turn, n steps of h under u, on the rows."""
+        us, hs, ns = self._plan_u, self._plan_h, self._plan_n
+        k = 0
+        for u, h, n in plan:
+            if k == self._size:
+                old = us[:k].copy(), hs[:k].copy(), ns[:k].copy()
+                self._grow(2 * self._size)
+                us, hs, ns = self._plan_u, self._plan_h, self._plan_n
+                us[:k], hs[:k], ns[:k] = old
+            us[k] = u
+            hs[k] = h
+            ns[k] = n
+            k += 1
+        self._run_fn(self._handle, self._rows_p, *self._plan_p, k)
+
+    def plant_step(self, u: np.ndarray, h: float) -> bool:
+        """One step of ``h`` under ``u`` if the state and then the step's stages 2-4 lie within
+        the limits; False as soon as one does not."""
+        self._u[:] = u
+        step = self._step_fn(self._handle, self._rows_p, self._u_p, h, self._lower_p,
+                             self._upper_p)  # fmt: skip
+        return step == 1
 
     def __del__(self) -> None:
         handle, self._handle = getattr(self, "_handle", None), None
         if handle:
             self._lib.teleop_rk4_free(handle)
+
+
+_PLAN_START = 256  # segments the plan holds before it grows (a 0.9-s prediction needs ~90)
 
 
 def main(argv: list[str] | None = None) -> int:

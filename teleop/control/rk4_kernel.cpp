@@ -59,7 +59,7 @@ inline void advance(const double *x, const double *k, double c, double *y) {
 extern "C" {
 
 // The kernel's version: the Python side refuses a library built from another source.
-int teleop_rk4_version() { return 1; }
+int teleop_rk4_version() { return 2; }
 
 // A model of `njoints` revolute-Z joints (joint 0 the universe, as in Pinocchio): for joint
 // i >= 1, its parent, its placement (R row-major 3 x 3, then p) and its inertia (mass, lever,
@@ -122,6 +122,27 @@ void teleop_rk4_run(void *handle, double *rows, const double *u, const double *h
       for (int j = 0; j < 2 * NQ; ++j) x[j] = x[j] + acc[j];
     }
   }
+}
+
+// Whether the 7 joint positions at q lie in [lower, upper] (closed; false for a NaN), as
+// Rk4Workspace.inside_limits.
+static bool inside(const double *q, const double *lower, const double *upper) {
+  for (int j = 0; j < NQ; ++j)
+    if (!(q[j] <= upper[j] && q[j] >= lower[j])) return false;
+  return true;
+}
+
+// The plant's step: if x's joints are inside the limits, one RK4 step of h under u, and 1 if
+// stages 2-4 stayed inside too; 0 otherwise (the caller then redoes the step with the limit
+// stops). As the workspace's inside_limits(False), steps(u, h, 1), inside_limits(True).
+int teleop_rk4_plant_step(void *handle, double *rows, const double *u, double h,
+                          const double *lower, const double *upper) {
+  if (!inside(rows, lower, upper)) return 0;
+  const int64_t one = 1;
+  teleop_rk4_run(handle, rows, u, &h, &one, 1);
+  for (int i = 1; i < 4; ++i)
+    if (!inside(rows + ROW * i, lower, upper)) return 0;
+  return 1;
 }
 
 }  // extern "C"

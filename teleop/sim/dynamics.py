@@ -89,8 +89,6 @@ class PlantDynamics:
         """
         ws = self._rk4
         ws.load(x)
-        if ws.inside_limits(stages=False):  # stage 1: x
-            ws.steps(tau_applied, h, 1)
-            if ws.inside_limits(stages=True):  # stages 2-4
-                return ws.x.copy()
+        if ws.plant_step(tau_applied, h):  # x, then stages 2-4, inside the limits
+            return ws.x.copy()
         return rk4_step(self, x, tau_applied, h)
