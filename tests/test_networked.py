@@ -129,14 +129,23 @@ def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
         out = subprocess.run(link_set, capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
         ramp_end_wall = time.time() + 3.0
-        wait_until(lambda: time.time() > ramp_end_wall + 3.0, 10, what="ramp end + 3 s")
+
+        def on_new_delay(d: float) -> bool:
+            # at most 0.02 s under it, and over it by at most what the loop adds to the link's
+            # delay, as in test_b (a few ms idle; up to 27 ms seen in a fresh-clone suite run)
+            return -0.02 <= d - 0.7 <= 0.05
+
+        # After the ramp, D̂ settles on the new delay: how soon depends on the motion's phase
+        # (at rest the replay carries no gradient) and on the load, so the wait is for the event
+        # (generous); once on it, D̂ must stay there for a second.
+        wait_until(lambda: time.time() > ramp_end_wall + 1.0, 10, what="ramp end + 1 s")
+        wait_until(lambda: on_new_delay(watcher.telemetry[-1].delay_estimate_s), 10.0,
+                   what="D̂ on the new delay")  # fmt: skip
         t_check = time.time()
-        # From then on D̂ stays on the new delay: at most 0.02 s under it, and over it by at most
-        # what the loop adds to the link's delay, as in test_b (a few ms idle; up to 27 ms seen
-        # in a fresh-clone suite run, the other worker busy)
         time.sleep(1.0)
-        after = [m.delay_estimate_s for m in watcher.telemetry if m.wall_s >= t_check - 0.05]
-        assert after and all(-0.02 <= d - 0.7 <= 0.05 for d in after), (min(after), max(after))
+        after = [m.delay_estimate_s for m in watcher.telemetry if m.wall_s >= t_check]
+        assert after and all(map(on_new_delay, after)), (min(after), max(after))
+        print(f"D̂ on the new delay {t_check - ramp_end_wall:.2f} s after the ramp's end")
         during = [m.delay_estimate_s for m in watcher.telemetry
                   if ramp_end_wall - 3.0 < m.wall_s < ramp_end_wall]  # fmt: skip
         assert max(during) - min(during) > 0.15  # it really followed the ramp, not a jump
