@@ -17,6 +17,9 @@ $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[dev,kernel]'
+	# Byte-compile the repo's packages as pip does an installed one's: each process then skips
+	# compiling them (~0.1 s of CPU apiece where PYTHONDONTWRITEBYTECODE keeps Python from caching).
+	$(BIN)/python -m compileall -q teleop plant_server operator link viewer
 	touch $(STAMP)
 
 # The compiled RK4 loop, built once per source (a no-op when built); where it cannot be built
