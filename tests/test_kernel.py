@@ -121,3 +121,37 @@ def test_the_library_name_changes_with_the_source(tmp_path, monkeypatch):
     edited.write_bytes(kernel.SOURCE.read_bytes() + b"\n// edited\n")
     monkeypatch.setattr(kernel, "SOURCE", edited)
     assert kernel.library_path().name != before
+
+
+def test_a_broken_library_is_one_clear_error(tmp_path, monkeypatch):
+    source = tmp_path / kernel.SOURCE.name
+    source.write_bytes(kernel.SOURCE.read_bytes())
+    monkeypatch.setattr(kernel, "SOURCE", source)
+    kernel.library_path().write_bytes(b"not an ELF file")
+    kernel.library.cache_clear()
+    try:
+        with pytest.raises(kernel.KernelError, match="does not load.*TELEOP_KERNEL=numpy"):
+            kernel.library()
+    finally:
+        kernel.library.cache_clear()
+
+
+def test_a_failed_build_is_one_line_and_exit_1(tmp_path, monkeypatch, capsys):
+    """The compiler's first error line, nothing left behind (a stand-in compiler that fails as
+    g++ does, so the test does not spend a real compile)."""
+    source = tmp_path / kernel.SOURCE.name
+    source.write_bytes(kernel.SOURCE.read_bytes())
+    monkeypatch.setattr(kernel, "SOURCE", source)
+    cxx = tmp_path / "c++"
+    cxx.write_text(
+        "#!/bin/sh\necho 'In file included from x.hpp:1,' >&2\n"
+        "echo 'rk4_kernel.cpp:9:1: error: boom' >&2\necho '1 error' >&2\nexit 1\n"
+    )
+    cxx.chmod(0o755)
+    monkeypatch.setenv("CXX", str(cxx))
+    assert kernel.main(["build"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["teleop: RK4 kernel not built, the NumPy loop will run: c++ failed: "
+                   "rk4_kernel.cpp:9:1: error: boom"]  # fmt: skip
+    assert list(tmp_path.glob("*.so")) == [] and list(tmp_path.glob("tmp*")) == []
+    assert kernel.main(["frobnicate"]) == 2

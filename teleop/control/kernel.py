@@ -77,7 +77,8 @@ def build(force: bool = False) -> Path:
     ``force``); returns the library's path.
 
     Raises:
-        KernelError: no compiler, no Eigen headers, or the compiler failed (its last line).
+        KernelError: no compiler, no Eigen headers, the folder is not writable, or the
+            compiler failed (its first error line).
     """
     out = library_path()
     if out.is_file() and not force:
@@ -91,19 +92,22 @@ def build(force: bool = False) -> Path:
     if not (eigen / "Eigen" / "Core").is_file():
         raise KernelError(f"no Eigen headers in {eigen} (pip install cmeel-eigen)")
     lib = prefix / "lib"
-    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
-        part = Path(tmp) / out.name
-        cmd = [cxx, *FLAGS, f"-I{include}", f"-I{eigen}", str(SOURCE), "-o", str(part),
-               f"-L{lib}", "-lpinocchio_default", f"-Wl,-rpath,{lib}"]  # fmt: skip
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            lines = done.stderr.strip().splitlines() or ["(no output)"]
-            first = next((line for line in lines if "error" in line), lines[-1])
-            raise KernelError(f"{Path(cxx).name} failed: {first}")
-        os.replace(part, out)
-    for stale in out.parent.glob("_rk4_kernel-*.so"):  # builds of older sources
-        if stale != out:
-            stale.unlink(missing_ok=True)
+    try:
+        with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+            part = Path(tmp) / out.name
+            cmd = [cxx, *FLAGS, f"-I{include}", f"-I{eigen}", str(SOURCE), "-o", str(part),
+                   f"-L{lib}", "-lpinocchio_default", f"-Wl,-rpath,{lib}"]  # fmt: skip
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode != 0:
+                lines = done.stderr.strip().splitlines() or ["(no output)"]
+                first = next((line for line in lines if "error" in line), lines[-1])
+                raise KernelError(f"{Path(cxx).name} failed: {first}")
+            os.replace(part, out)
+        for stale in out.parent.glob("_rk4_kernel-*.so"):  # builds of older sources
+            if stale != out:
+                stale.unlink(missing_ok=True)
+    except OSError as exc:
+        raise KernelError(f"cannot write the library in {out.parent}: {exc.strerror}") from None
     return out
 
 
@@ -135,7 +139,8 @@ def library() -> ctypes.CDLL | None:
     try:
         lib = ctypes.CDLL(str(path))
     except OSError as exc:
-        raise KernelError(f"{path.name} does not load: {exc}") from None
+        raise KernelError(f"{path} does not load ({exc}); delete it to rebuild, or set "
+                          "TELEOP_KERNEL=numpy") from None  # fmt: skip
     if lib.teleop_rk4_version() != VERSION:
         raise KernelError(f"{path.name} is version {lib.teleop_rk4_version()}, want {VERSION}")
     p, i64 = ctypes.c_void_p, ctypes.c_int64
