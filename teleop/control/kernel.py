@@ -6,14 +6,15 @@ Pinocchio ``aba`` (the library's own compiled instance), so both give the same r
 (``tests/test_kernel.py``); the kernel only removes the ~1.5 µs of Python calls per stage.
 
 Building needs a C++17 compiler (``$CXX``, else ``c++``) and the Eigen headers
-(``cmeel-eigen``, a ``dev`` extra); Pinocchio's headers and library come with ``pin``. The
+(``cmeel-eigen``, the ``kernel`` extra); Pinocchio's headers and library come with ``pin``. The
 Makefile's install step runs ``python -m teleop.control.kernel build``; when it cannot build, it
 says why in one line and the NumPy loop is used. The library is written next to this module,
 named by a hash of its source, the Pinocchio version and the flags, so a stale build is never
 loaded.
 
 ``$TELEOP_KERNEL`` chooses: ``auto`` (default: the kernel if built), ``numpy`` (never the
-kernel), ``required`` (an error if it is not built: for the test suite and benchmarks).
+kernel), ``required`` (an error if it is not built: for a benchmark that must not measure the
+NumPy loop by mistake).
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
-// The RK4 stage loop of teleop.control.integrate.Rk4Workspace, compiled (issue: the dynamics
-// bound). Built by `python -m teleop.control.kernel build` (the Makefile's install step) and
-// called through ctypes; without it the same loop runs in NumPy.
+// The RK4 stage loop of teleop.control.integrate.Rk4Workspace, compiled, to bring the RK4
+// integrations to the cost of their dynamics. Built by `python -m teleop.control.kernel build`
+// (the Makefile's install step) and called through ctypes; without it the same loop runs in
+// NumPy.
 //
 // Every arithmetic operation is the one the NumPy loop performs, on the same operands in the
 // same order, element by element (no FMA contraction: -ffp-contract=off), and the dynamics are
@@ -12,7 +13,6 @@
 // state Y_i row i's first 14 and its slope K_i = [v_i, a_i] row i's last 14.
 
 #include <cstdint>
-#include <vector>
 
 #include <string>
 
