@@ -127,6 +127,7 @@ def test_a_broken_library_is_one_clear_error(tmp_path, monkeypatch):
     source = tmp_path / kernel.SOURCE.name
     source.write_bytes(kernel.SOURCE.read_bytes())
     monkeypatch.setattr(kernel, "SOURCE", source)
+    monkeypatch.setenv("TELEOP_KERNEL", "auto")
     kernel.library_path().write_bytes(b"not an ELF file")
     kernel.library.cache_clear()
     try:
