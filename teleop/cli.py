@@ -101,8 +101,8 @@ def run_reporting_errors(prog: str, func: Callable[[argparse.Namespace], object]
 
 
 #: Threads OpenBLAS may start, unless the environment says otherwise. The arm's matrices are
-#: 7 × 7: BLAS threads never split that work, yet the pool costs ~0.1 s of CPU at start-up and
-#: its idle threads spin beside the control loop (docs/numerics.md, "Threads").
+#: 7 × 7: BLAS threads never split that work, yet the pool costs ~0.1 s of CPU at every start-up
+#: (docs/numerics.md, "Threads").
 BLAS_THREADS = "1"
 
 
