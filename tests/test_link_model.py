@@ -564,3 +564,16 @@ def test_model_rejects_untyped_config_and_seed():
         LinkModel(LinkConfig(), seed=1.5)
     with pytest.raises(ValueError):
         LinkModel(LinkConfig(), seed=True)
+
+
+def test_a_scenario_refuses_a_delay_above_max_age_however_brief():
+    """The command path's largest delay is found exactly: a 1-ms spike to 2.5 s between two
+    10-ms samples (which a sampled check missed) exceeds the gate's max_age of 2 s."""
+    from teleop.experiment.scenario import Scenario
+    from teleop.sim.gate import GateConfig
+
+    spike = StepsDelay(((0.0, 0.1), (5.003, 2.5), (5.004, 0.1)))
+    assert GateConfig().max_age_s == 2.0
+    with pytest.raises(ConfigError, match="max_age_s"):
+        Scenario(link=LinkConfig(spike))
+    Scenario(link=LinkConfig(spike), gate=GateConfig(max_age_s=2.6))  # allowed above it
