@@ -36,7 +36,7 @@ experiments: kernel
 	$(BIN)/teleop experiment paper-fixed --out $(OUT)
 
 test: kernel
-	$(BIN)/python -m pytest -q -n 3 --dist worksteal
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal --durations=15
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -97,7 +97,9 @@ def test_a_sweep_killed_midway_finishes_only_the_missing_runs(tmp_path, referenc
     if sig == signal.SIGINT:
         assert code == 130 and "interrupted" in err and "Traceback" not in err
     assert 3 <= done < N_RUNS
-    r = sweep(out, "--workers", "1")
+    # Resumed in this process: what is resumed is the table (the session's work, whatever the
+    # executor); the cluster's part, being killed midway, is over.
+    r = sweep(out, "--workers", "0")
     assert f"{N_RUNS - done} run now, {done} skipped" in r.stdout
     assert table(out).equals(reference)
     full = pq.read_table(out / "results.parquet").column_names
