@@ -231,8 +231,16 @@ def _cap_ylim(ax: Axes, lo: float, hi: float) -> None:
             fontsize=7, color="0.4")  # fmt: skip
 
 
-def _figure(figsize_in: tuple[float, float], dpi: int, title: str) -> Figure:
-    fig = Figure(figsize=figsize_in, dpi=dpi, layout="constrained")
+#: The joint grids' fixed margins (figure fractions, fit to GRID_FIGSIZE_IN and its labels).
+#: Constrained layout measures every label to place the panels, which was about half of a
+#: grid's drawing time (1.3 s instead of 2.4 s of CPU for a run's figures).
+GRID_MARGINS = {"left": 0.08, "right": 0.98, "bottom": 0.07, "top": 0.92, "wspace": 0.25,
+                "hspace": 0.35}  # fmt: skip
+
+
+def _figure(figsize_in: tuple[float, float], dpi: int, title: str,
+            layout: str | None = "constrained") -> Figure:  # fmt: skip
+    fig = Figure(figsize=figsize_in, dpi=dpi, layout=layout)
     FigureCanvasAgg(fig)  # attaches itself to fig; no pyplot, no global backend
     fig.suptitle(title)
     return fig
@@ -241,7 +249,8 @@ def _figure(figsize_in: tuple[float, float], dpi: int, title: str) -> Figure:
 def _joint_grid(title: str, ylabel: str, dpi: int) -> tuple[Figure, list[Axes]]:
     """A 4 × 2 grid with a shared time axis; the seven joint panels, the eighth left for
     the legend."""
-    fig = _figure(GRID_FIGSIZE_IN, dpi, title)
+    fig = _figure(GRID_FIGSIZE_IN, dpi, title, layout=None)
+    fig.subplots_adjust(**GRID_MARGINS)
     grid = fig.subplots(4, 2, sharex=True)
     axes = list(grid.flat[: len(ARM_JOINTS)])
     for ax, name in zip(axes, ARM_JOINTS, strict=True):
