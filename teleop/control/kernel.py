@@ -131,7 +131,11 @@ def library() -> ctypes.CDLL | None:
     chosen = mode()
     if chosen == "numpy":
         return None
-    path = library_path() if SOURCE.is_file() else SOURCE  # an install without the source
+    if not SOURCE.is_file():  # an install without the source: nothing can have been built
+        if chosen == "required":
+            raise KernelError(f"TELEOP_KERNEL=required but {SOURCE} is not installed")
+        return None
+    path = library_path()
     if not path.is_file():
         if chosen == "required":
             raise KernelError(f"TELEOP_KERNEL=required but {path.name} is not built "
@@ -154,6 +158,9 @@ def library() -> ctypes.CDLL | None:
     lib.teleop_rk4_plant_step.argtypes = [p, p, p, ctypes.c_double, p, p]
     lib.teleop_rk4_plant_step.restype = ctypes.c_int
     return lib
+
+
+_PLAN_START = 256  # segments the plan holds before it grows (a 0.9-s prediction needs ~90)
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -244,9 +251,6 @@ class Rk4Kernel:
         handle, self._handle = getattr(self, "_handle", None), None
         if handle:
             self._lib.teleop_rk4_free(handle)
-
-
-_PLAN_START = 256  # segments the plan holds before it grows (a 0.9-s prediction needs ~90)
 
 
 def main(argv: list[str] | None = None) -> int:
