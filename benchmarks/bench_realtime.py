@@ -1,8 +1,10 @@
 """The realtime loop at 100 and 200 Hz: ticks, deadlines, CPU per process, the added delay.
 
-Runs ``teleop demo paper-under --rate R --repeat N`` (realtime, all four processes, the viewer
-on) for each rate and prints, from the run's own reports (operator_stats, the link's report,
-metrics.json with each process's CPU sampled from /proc by the demo):
+Runs ``teleop demo paper-under --rate R --repeat N --isolate on`` (realtime, all four processes,
+the viewer on; ``--isolate``: the operator's control loop busy-waiting on a CPU of its own, the
+other threads on the rest) for each rate and prints, from the run's own reports
+(operator_stats, the link's report, metrics.json with each process's CPU sampled from /proc by
+the demo):
 
 * ticks run of those the scenario has, tick compute time p50 / p99 / max, missed deadlines, the
   ticks on which D̂ froze because the loop was not keeping its period;
@@ -35,10 +37,10 @@ from pathlib import Path
 PROCESSES = ("plant", "link", "viewer", "operator")
 
 
-def run_demo(rate: float, repeat: int, out: Path, port: int) -> dict:
+def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str) -> dict:
     cmd = [sys.executable, "-m", "teleop.cli", "demo", "paper-under", "--rate", repr(rate),
            "--repeat", str(repeat), "--no-figures", "--out", str(out), "--name", f"r{rate:g}",
-           "--base-port", str(port), "--allow-hold"]  # fmt: skip
+           "--base-port", str(port), "--allow-hold", "--isolate", isolate]  # fmt: skip
     t0 = time.monotonic()
     r = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if r.returncode not in (0, 3):
@@ -84,13 +86,18 @@ def main() -> None:
     ap.add_argument("--rates", default="100,200", help="control rates [Hz], comma-separated")
     ap.add_argument("--repeat", type=int, default=5, help="motions per run (6 s each)")
     ap.add_argument("--base-port", type=int, default=27447, help="first of 4 ports per run")
+    ap.add_argument("--isolate", default="on", choices=("auto", "on", "off"),
+                    help="the demo's --isolate (default: on: the control loop on a CPU of its "
+                    "own, busy-waiting)")  # fmt: skip
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
           f"Python {platform.python_version()}; load average "
-          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")  # fmt: skip
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; --isolate {args.isolate}")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
         for i, rate in enumerate(float(r) for r in args.rates.split(",")):
-            report(rate, run_demo(rate, args.repeat, Path(tmp), args.base_port + 4 * i))
+            report(
+                rate, run_demo(rate, args.repeat, Path(tmp), args.base_port + 4 * i, args.isolate)
+            )
     print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop.clock import ClockMode
+from teleop.errors import ConfigError
 from teleop.experiment.scenario import Scenario
 from teleop.settings.flags import flag
 
@@ -23,6 +24,9 @@ class OperatorProcessConfig:
         go_to_start_s: Realtime: duration of the move to the reference's start, in [s].
         trace_path: Where to write the run's ``timeseries.csv`` at exit, if anywhere.
         stats_path: Where to write the tick statistics (JSON) at exit, if anywhere.
+        control_cpu: Realtime: run the control loop on this CPU alone, busy-waiting for states
+            (:mod:`teleop.transport.placement`); the process's other threads run on its other
+            CPUs. None: the loop sleeps while it waits, wherever the system puts it.
     """
 
     scenario: Scenario = field(default_factory=Scenario)
@@ -42,3 +46,14 @@ class OperatorProcessConfig:
     stats_path: Path | None = flag(
         None, name="--stats", metavar="FILE", help="write tick statistics (JSON) here at exit"
     )
+    control_cpu: int | None = flag(
+        None,
+        metavar="CPU",
+        help="realtime: run the control loop alone on this CPU, busy-waiting for states (the "
+        "process's other threads keep off it)",
+        show_default="none: the loop sleeps while it waits",
+    )
+
+    def __post_init__(self) -> None:
+        if self.control_cpu is not None and self.clock is ClockMode.LOCKSTEP:
+            raise ConfigError("--control-cpu", self.control_cpu, "is for the realtime clock")

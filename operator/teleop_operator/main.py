@@ -21,6 +21,7 @@ from teleop.messages import Keys
 from teleop.settings.flags import add_flags, given, with_values
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.settings.outputs import check_writable
+from teleop.transport.placement import format_cpus, isolate_thread
 from teleop.transport.signals import install_termination_handlers, run_to_stop
 from teleop.transport.zenoh_io import (
     LOSSY,
@@ -111,7 +112,16 @@ def run_command(args: argparse.Namespace) -> int:
         transport = ZenohTransport(session, clock, qos)
         node = OperatorNode(arm, trajectory, loop_config, keys, transport, clock)
         state_key = keys.state_lockstep if lockstep else keys.state
-        inbox = transport.subscribe([state_key, keys.plant_status])
+        subscribed = [state_key, keys.plant_status]
+        if config.control_cpu is None:
+            inbox = transport.subscribe(subscribed)
+        else:  # the control loop alone on its CPU, Zenoh's threads (and any other) off it
+            inbox = transport.polling_subscribe(subscribed)
+            for key in (keys.command_raw, keys.controller_telemetry):
+                transport.publisher(key)  # declared now, before the loop moves
+            rest = isolate_thread(config.control_cpu)
+            print(f"teleop operator: control loop on CPU {config.control_cpu}, busy-waiting; "
+                  f"other threads on CPUs {format_cpus(rest)}", file=sys.stderr)  # fmt: skip
         transport.announce(keys.operator_alive)
         try:
             stopped, error = run_to_stop(

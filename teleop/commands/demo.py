@@ -60,6 +60,7 @@ def main(args: argparse.Namespace) -> int:
     from teleop.loop.recorder import join_truth, truth_from_report
     from teleop.robot import load_arm
     from teleop.trace import RunTrace
+    from teleop.transport.placement import allowed_cpus, format_cpus, isolation
     from teleop.transport.signals import install_termination_handlers
 
     install_termination_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
@@ -73,6 +74,12 @@ def main(args: argparse.Namespace) -> int:
     check_feasible(arm, traj)
     duration = run_duration_s(s, traj)
     clock = opts.clock
+    cpus = plan.isolated_cpus(opts.isolate, clock, allowed_cpus())
+    if cpus is not None:
+        others, control = isolation(cpus)
+        print(f"demo: the operator's control loop on CPU {control}, every other thread on "
+              f"{format_cpus(others)} (--isolate off to let the system place them)",
+              file=sys.stderr)  # fmt: skip
     settings = plan.DemoSettings(
         name=opts.name or f"{args.preset or 'custom'}-{clock.value}",
         out_dir=opts.out_dir,
@@ -83,6 +90,7 @@ def main(args: argparse.Namespace) -> int:
         prefix=opts.prefix,
         viewer_args=("--serve",) if opts.serve else (),
         secure=args.secure,
+        cpus=cpus,
     )
     run_dir = settings.run_dir
     print(f"demo: {clock.value} {settings.name}, {duration:.2f} s of scenario; logs in "

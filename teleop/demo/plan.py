@@ -11,6 +11,7 @@ rules) and every endpoint is ``tls/``.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from teleop.messages.keys import DEFAULT_PREFIX
 from teleop.settings.flags import flag, to_argv
 from teleop.sim.dynamics import PlantConfig
 from teleop.sim.gate import GateConfig
+from teleop.transport.placement import format_cpus, isolation
 from teleop.transport.zenoh_io import (
     DEFAULT_BASE_PORT,
     DEFAULT_HOST,
@@ -39,6 +41,32 @@ VIEWER_NICENESS = 10
 LOCKSTEP_WAIT_S = 60.0
 
 
+class Isolation(enum.StrEnum):
+    """Whether a realtime demo gives the operator's control loop a CPU of its own."""
+
+    AUTO = "auto"
+    """With :data:`AUTO_ISOLATION_CPUS` or more CPUs to use."""
+    ON = "on"
+    """With 2 or more."""
+    OFF = "off"
+    """Never: the system places every thread."""
+
+
+#: ``--isolate auto`` isolates with this many CPUs or more: with 2, the plant, the link and the
+#: viewer would share one, and under other load the plant can starve there (its gate then
+#: holds the arm), so on 2 CPUs it takes ``--isolate on``.
+AUTO_ISOLATION_CPUS = 3
+
+
+def isolated_cpus(mode: Isolation, clock: ClockMode, cpus: frozenset[int]) -> frozenset[int] | None:
+    """The CPUs a demo splits (:attr:`DemoSettings.cpus`), or None for no placement."""
+    if clock is not ClockMode.REALTIME or mode is Isolation.OFF:
+        return None
+    if len(cpus) < (2 if mode is Isolation.ON else AUTO_ISOLATION_CPUS):
+        return None
+    return cpus
+
+
 @dataclass(frozen=True)
 class DemoOptions:
     """The demo's own flags (the scenario's are ``teleop experiment``'s)."""
@@ -50,6 +78,12 @@ class DemoOptions:
     prefix: str = flag(DEFAULT_PREFIX, help="key-expression prefix")
     serve: bool = flag(False, help="also serve a web viewer (headless)")
     figures: bool = flag(True, help="write the PNG figures")
+    isolate: Isolation = flag(
+        Isolation.AUTO,
+        help="realtime: on gives the operator's control loop the last CPU to itself, where it "
+        "busy-waits, and every other thread of the four the rest (2 or more CPUs); auto does so "
+        f"with {AUTO_ISOLATION_CPUS} or more CPUs (docs/performance.md)",
+    )
     print_compose: bool = flag(
         False, help="print docker-compose.yml (the same four processes in containers) and exit"
     )
@@ -72,6 +106,10 @@ class DemoSettings:
         viewer_args: Extra flags for the viewer (e.g. ``--serve``).
         secure: The certificate folder of ``--secure`` (``teleop certs init``), or None for
             plain TCP.
+        cpus: The CPUs to split (:func:`teleop.transport.placement.isolation`): the operator's
+            control loop gets one to itself (``--control-cpu``: the operator's other threads
+            move off it), the plant, the link and the viewer the rest (``--cpus``); None, or
+            fewer than 2: no placement.
     """
 
     name: str
@@ -84,9 +122,12 @@ class DemoSettings:
     prefix: str = DEFAULT_PREFIX
     viewer_args: tuple[str, ...] = field(default_factory=tuple)
     secure: Path | None = None
+    cpus: frozenset[int] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clock", ClockMode(self.clock))
+        if self.cpus is not None:
+            object.__setattr__(self, "cpus", frozenset(self.cpus))
         if self.secure is not None:
             object.__setattr__(self, "secure", Path(self.secure).absolute())
         if not (1024 <= self.base_port <= 65535 - len(ROLES)):
@@ -166,6 +207,13 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
             "--stats", str(run / "operator_stats.json"),
         ),
     }  # fmt: skip
+    split = None if settings.cpus is None else isolation(settings.cpus)
+    if split is not None:
+        others, control = split
+        for role in ROLES:  # the operator moves its other threads off the control CPU itself
+            if role != "operator":
+                role_args[role] += ("--cpus", format_cpus(others))
+        role_args["operator"] += ("--control-cpu", str(control))
     return [
         ProcessSpec(role, role_args[role], eps[role], tuple(eps[r] for r in ROLES[:i]),
                     settings.prefix, settings.secure)

@@ -18,6 +18,7 @@ import argparse
 import contextlib
 import datetime as dt
 import json
+import math
 import os
 import queue
 import re
@@ -42,6 +43,7 @@ from teleop.transport.acl import (
     tls_settings,
 )
 from teleop.transport.base import Sample
+from teleop.transport.placement import apply_cpus, parse_cpus
 
 #: Environment variables a container (docker-compose.yml) uses to pass endpoints, comma-separated
 #: (set but empty: none), in place of ``--connect`` / ``--listen``.
@@ -156,6 +158,9 @@ class ZenohConfig:
         multicast_scouting: Whether to scout with UDP multicast.
         secure: Mutual TLS and access control, applied last (so nothing overrides them); None
             for plain TCP.
+        cpus: The CPUs every thread of the process runs on, applied as the session opens
+            (before Zenoh starts its threads, which inherit it: :mod:`teleop.transport.placement`);
+            None: wherever the system puts them.
     """
 
     mode: str = "peer"
@@ -165,8 +170,11 @@ class ZenohConfig:
     overrides: tuple[tuple[str, str], ...] = field(default_factory=tuple)
     multicast_scouting: bool = False
     secure: Security | None = None
+    cpus: frozenset[int] | None = None
 
     def __post_init__(self) -> None:
+        if self.cpus is not None:
+            object.__setattr__(self, "cpus", frozenset(self.cpus))
         if self.mode not in ("peer", "client"):
             raise ConfigError("--mode", self.mode, "must be peer or client")
         for ep in (*(self.listen or ()), *self.connect):
@@ -292,6 +300,10 @@ def add_zenoh_flags(
     g.add_argument("--prefix", default=default(DEFAULT_PREFIX),
                    help=f"key-expression prefix (default: {DEFAULT_PREFIX})")  # fmt: skip
     add_secure_flag(g, default(None))
+    if process is not None:
+        g.add_argument("--cpus", default=None, metavar="LIST",
+                       help="run the process's threads on these CPUs only, e.g. 0 or 0,2-3 "
+                       "(default: wherever the system puts them)")  # fmt: skip
     g.add_argument("--identity", choices=ROLES, default=default(role), metavar="ROLE",
                    help="which certificate of --secure DIR to present: "
                    f"{', '.join(ROLES)} (default: the process's role; admin for the control "
@@ -387,6 +399,7 @@ def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
         config_file=config_file,
         overrides=tuple(overrides),
         secure=secure,
+        cpus=None if getattr(args, "cpus", None) is None else parse_cpus(args.cpus),
     )
 
 
@@ -455,9 +468,14 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
     thread keeps the interpreter alive; docs/transport.md), which is why every process opens its
     session in a ``with`` block of its ``main()``.
 
+    With ``config.cpus`` the process's threads move onto those CPUs first.
+
     Raises:
-        TeleopError: if Zenoh refuses the configuration or cannot open (one line).
+        TeleopError: if Zenoh refuses the configuration or cannot open, or the CPUs cannot be
+            used (one line).
     """
+    if config.cpus is not None:
+        apply_cpus(config.cpus)
     try:
         return zenoh.open(config.to_zenoh())
     except zenoh.ZError as exc:
@@ -515,6 +533,55 @@ class QueueInbox:
             return None
 
 
+class PollingInbox:
+    """Samples of one or more subscribers declared with a Zenoh channel handler, polled.
+
+    No Python callback runs on Zenoh's threads: they fill the channels and the loop takes from
+    them. A ``FifoChannel`` blocks Zenoh when full (back-pressure, nothing lost, as
+    :class:`QueueInbox`); a ``RingChannel`` drops its oldest samples instead (the viewer: a slow
+    viewer never slows the loop). Each sample keeps the key it was published on (a wildcard
+    subscription gets the sample's own key) and is stamped as it is taken. Deletions are skipped.
+
+    ``get`` polls every ``nap_s`` while it waits. With ``nap_s=0`` it never sleeps: for a thread
+    with a CPU of its own (``teleop operator --control-cpu``), which then starts each tick with
+    its caches warm and sees a sample within a microsecond or so (docs/performance.md).
+
+    Args:
+        subscribers: The subscribers, polled in this order.
+        clock: Stamps each sample as it is taken (``Sample.t_recv_s``).
+        nap_s: The polling step of ``get`` [s]; 0: busy-wait.
+    """
+
+    def __init__(self, subscribers: Sequence[zenoh.Subscriber], clock: Clock,
+                 nap_s: float) -> None:  # fmt: skip
+        if not (math.isfinite(nap_s) and nap_s >= 0):
+            raise ValueError(f"nap_s={nap_s!r}: must be >= 0")
+        self.subscribers = list(subscribers)
+        self._clock = clock
+        self._nap_s = float(nap_s)
+        self._delete = zenoh.SampleKind.DELETE
+
+    def get_nowait(self) -> Sample | None:
+        """The next put sample, or None."""
+        for sub in self.subscribers:
+            while (s := sub.try_recv()) is not None:
+                if s.kind != self._delete:
+                    return Sample(str(s.key_expr), s.payload.to_bytes(), self._clock.now_s())
+        return None
+
+    def get(self, timeout_s: float | None) -> Sample | None:
+        """The next sample, polling for up to ``timeout_s`` [s] (None: forever); None if none."""
+        deadline = math.inf if timeout_s is None else time.monotonic() + timeout_s
+        nap = self._nap_s
+        while (sample := self.get_nowait()) is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            if nap:
+                time.sleep(min(nap, left))
+        return sample
+
+
 class Qos(NamedTuple):
     """How one key is published."""
 
@@ -563,6 +630,16 @@ class ZenohTransport:
     def publish(self, key: str, payload: bytes) -> None:
         """Put ``payload`` on ``key``."""
         self.publisher(key).put(payload)
+
+    def polling_subscribe(self, keys: Sequence[str], capacity: int = 4096,
+                          nap_s: float = 0.0) -> PollingInbox:  # fmt: skip
+        """A :class:`PollingInbox` of ``keys`` over FIFO channels of ``capacity`` each
+        (busy-waiting by default); undeclared with the session."""
+        subs = [
+            self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+            for key in keys
+        ]
+        return PollingInbox(subs, self.clock, nap_s)
 
     def subscribe(self, keys: Sequence[str], capacity: int = 4096) -> QueueInbox:
         """One inbox for every sample of ``keys``, in arrival order."""

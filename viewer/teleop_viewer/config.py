@@ -41,7 +41,9 @@ class LoopConfig:
         duration_s: Stop after this long (from the subscription) in wall [s]; None = never.
         flush_interval_s: Send the buffered rows at least this often, in [s] (the live lag).
         counters_interval_s: Log ``/viewer/received/*`` this often, in [s].
-        poll_interval_s: Longest wait for a sample when the subscription is empty, in [s].
+        poll_interval_s: Longest wait for a sample when the subscription is empty, and the
+            subscription's polling step, in [s] (the viewer sends rows every
+            ``flush_interval_s`` anyway: waking more often only costs CPU).
         max_drain: Samples handled before the loop checks its timers again.
         queue_capacity: Samples the subscription's ring buffer holds. When the viewer falls that
             far behind the oldest samples are dropped rather than making Zenoh wait, so a slow
@@ -58,7 +60,7 @@ class LoopConfig:
     )
     flush_interval_s: float = 0.1
     counters_interval_s: float = 1.0
-    poll_interval_s: float = 0.005
+    poll_interval_s: float = 0.02
     max_drain: int = 2000
     queue_capacity: int = 65536
 

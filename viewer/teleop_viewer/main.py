@@ -158,7 +158,13 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
         try:
             with (
                 open_session(zenoh_config) as session,
-                ring_subscription(session, keys.all, config.loop.queue_capacity, clock) as inbox,
+                ring_subscription(
+                    session,
+                    keys.all,
+                    config.loop.queue_capacity,
+                    clock,
+                    config.loop.poll_interval_s,
+                ) as inbox,
                 liveliness_token(session, keys.viewer_alive),
             ):
                 print(start_line("teleop viewer", zenoh_config, keys.prefix), file=sys.stderr,

@@ -1,0 +1,133 @@
+"""Where a process's threads run: the CPUs it may use, and a CPU of its own for one thread.
+
+Linux's CPU affinity (``os.sched_setaffinity``), per thread: a thread starts with its creator's
+set, so a set applied to every thread of a process before it starts Zenoh holds for all of its
+threads. :func:`isolate_thread` then moves the calling thread (the operator's control loop) onto
+one CPU alone and every other thread of the process off it: Zenoh's network threads, which
+deliver its states, run beside the other processes instead of taking turns with the control
+loop. docs/performance.md tells why the control loop busy-waits there rather than sleeping.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Iterable
+
+from teleop.errors import ConfigError, TeleopError
+
+MAX_CPU = 4095  # Linux's CONFIG_NR_CPUS ceiling: a larger number is a typo
+
+
+def parse_cpus(text: str, flag: str = "--cpus") -> frozenset[int]:
+    """``"0,2-3"`` -> {0, 2, 3}.
+
+    Raises:
+        ConfigError: naming ``flag``, for anything but comma-separated CPU numbers and ranges.
+    """
+    cpus: set[int] = set()
+    for part in str(text).split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if dash else a
+        except ValueError:
+            raise ConfigError(flag, text, "must be CPU numbers and ranges, e.g. 0,2-3") from None
+        if not 0 <= a <= b <= MAX_CPU:
+            raise ConfigError(flag, text, f"each range must run upwards within 0..{MAX_CPU}")
+        cpus.update(range(a, b + 1))
+    return frozenset(cpus)
+
+
+def format_cpus(cpus: Iterable[int]) -> str:
+    """{0, 2, 3} -> ``"0,2,3"`` (what :func:`parse_cpus` reads back)."""
+    return ",".join(str(c) for c in sorted(cpus))
+
+
+def allowed_cpus() -> frozenset[int]:
+    """The CPUs this process may run on now."""
+    return frozenset(os.sched_getaffinity(0))
+
+
+def check_cpus(cpus: frozenset[int], allowed: frozenset[int], flag: str = "--cpus") -> None:
+    """Raise ConfigError naming ``flag`` unless ``cpus`` is a non-empty subset of ``allowed``."""
+    if not cpus:
+        raise ConfigError(flag, "", "must name at least one CPU")
+    if not cpus <= allowed:
+        raise ConfigError(flag, format_cpus(cpus),
+                          f"this process may only use CPUs {format_cpus(allowed)}")  # fmt: skip
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: the calling thread alone
+        return [0]
+
+
+def _set(tid: int, cpus: frozenset[int]) -> None:
+    try:
+        os.sched_setaffinity(tid, cpus)
+    except ProcessLookupError:  # the thread has ended meanwhile
+        pass
+    except OSError as exc:
+        raise TeleopError(f"cannot run on CPUs {format_cpus(cpus)}: {exc.strerror}") from None
+
+
+def apply_cpus(cpus: frozenset[int]) -> None:
+    """Run every thread of this process, and every thread it starts from now on, on ``cpus``.
+
+    Raises:
+        ConfigError: ``cpus`` is empty or not among the CPUs the process may use.
+        TeleopError: the system refused (one line).
+    """
+    check_cpus(cpus, allowed_cpus())
+    for tid in _threads():
+        _set(tid, cpus)
+
+
+def isolate_thread(cpu: int, flag: str = "--control-cpu") -> frozenset[int]:
+    """Run the calling thread on ``cpu`` alone and every other thread of the process off it.
+
+    Threads started later by the calling thread get ``{cpu}`` too; those started by the others
+    get the others' set.
+
+    Returns:
+        The CPUs the other threads now run on.
+
+    Raises:
+        ConfigError: ``cpu`` is not among the CPUs the process may use, or it is the only one.
+        TeleopError: the system refused (one line).
+    """
+    allowed = allowed_cpus()
+    if cpu not in allowed:
+        raise ConfigError(flag, cpu, f"this process may only use CPUs {format_cpus(allowed)}")
+    rest = allowed - {cpu}
+    if not rest:
+        raise ConfigError(flag, cpu, "needs a second CPU for the process's other threads")
+    me = threading.get_native_id()
+    for tid in _threads():
+        if tid != me:
+            _set(tid, rest)
+    _set(0, frozenset({cpu}))
+    return rest
+
+
+def isolation(cpus: frozenset[int]) -> tuple[frozenset[int], int] | None:
+    """How a set of CPUs splits for a control thread of its own: (the others', the control's),
+    the highest-numbered CPU going to the control thread; None for fewer than 2 CPUs."""
+    if len(cpus) < 2:
+        return None
+    control = max(cpus)
+    return cpus - {control}, control
+
+
+__all__ = [
+    "allowed_cpus",
+    "apply_cpus",
+    "check_cpus",
+    "format_cpus",
+    "isolate_thread",
+    "isolation",
+    "parse_cpus",
+]
