@@ -62,6 +62,33 @@ def test_the_kernel_is_the_numpy_loop_bit_for_bit(arm):
 
 
 @needs_kernel
+def test_the_exact_replay_is_the_numpy_one_bit_for_bit(arm):
+    """Random windows of held segments, with and without a jump at the start, some segments
+    longer than a step: the augmented state [X, ∂X/∂D̂] at the end, every bit."""
+    from teleop.control import sensitivity
+    from teleop.control.history import Segment
+
+    rng = np.random.default_rng(11)
+    kern = Rk4Workspace(arm).kernel
+    q0 = 0.5 * (arm.lower_limit_rad + arm.upper_limit_rad)
+    g = arm.gravity(q0)
+    for trial in range(40):
+        t, segments = 0.0, []
+        for _ in range(int(rng.integers(1, 30))):
+            length = float(rng.uniform(1e-4, 0.025))
+            segments.append(Segment(t, t + length, g + rng.normal(0.0, 8.0, 7)))
+            t += length
+        start_jump = rng.normal(0.0, 5.0, 7) if trial % 2 else None
+        plan = sensitivity.exact_plan(segments, 0.01, start_jump)
+        xs = np.r_[q0 + rng.normal(0.0, 0.3, 7), rng.normal(0.0, 0.5, 7), np.zeros(14)]
+        got, want = kern.exact(xs, plan), sensitivity.run_numpy(arm, xs, plan)
+        np.testing.assert_array_equal(got, want)
+        assert np.isfinite(got).all()
+        jumps = len(segments) > 1 or start_jump is not None
+        assert (np.abs(got[21:]).max() > 0) == jumps  # S starts at 0 and moves by the jumps
+
+
+@needs_kernel
 def test_the_plants_limit_checked_step_is_the_numpy_one(arm):
     """Inside, on and beyond the limits (and NaN): the same verdict and the same stages."""
     rng = np.random.default_rng(5)

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import pinocchio as pin
 
+from teleop.control import sensitivity
 from teleop.control.history import HeldInputHistory, Segment
-from teleop.control.integrate import integrate_held, rk4_step, substeps, workspace
+from teleop.control.integrate import integrate_held, workspace
 from teleop.control.linalg import solve
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
@@ -140,38 +140,6 @@ def replay_identity(
     return ReplayResult(ws.x.copy(), s)
 
 
-#: Where the upper triangle of a (7, 7) matrix is (diagonal included).
-_UPPER = np.triu(np.ones((NQ, NQ), dtype=bool))
-
-
-def _augmented(arm: ArmModel):
-    """The replay state and its sensitivity as one ODE: (3) with (27) beside it.
-
-    The same operations as ``arm.acceleration_derivatives`` and ``arm.acceleration`` (so the
-    same bits), fused: τ − d ⊙ q̇ once, M⁻¹ mirrored from its upper triangle in one operation
-    (``triu(M) + triu(M, 1).T`` is that mirror plus 0.0, which only turns −0.0 into +0.0).
-    """
-    model, data, d = arm.model, arm.data, arm.damping_Nms_per_rad
-    tau = np.empty(NQ)
-    mul, sub, add = np.multiply, np.subtract, np.add
-
-    def f(xs: np.ndarray, u: np.ndarray) -> np.ndarray:
-        q, v, sq, sv = xs[:NQ], xs[NQ : 2 * NQ], xs[2 * NQ : 3 * NQ], xs[3 * NQ :]
-        mul(d, v, tau)
-        sub(u, tau, tau)
-        ddq_dq, ddq_dv, minv = pin.computeABADerivatives(model, data, q, v, tau)
-        dq = np.array(ddq_dq)
-        minv = np.where(_UPPER, minv, minv.T)
-        add(minv, 0.0, minv)
-        mul(minv, d, minv)
-        dv = sub(ddq_dv, minv)
-        a = pin.aba(model, data, q, v, tau)
-        # (27) between impulses: d/ds ∂X_P/∂D̂ = ∂f0/∂X · ∂X_P/∂D̂, ∂f0/∂X = [[0, I], [∂q̈/∂q, ∂q̈/∂q̇]]
-        return np.concatenate((v, a, sv, dq @ sq + dv @ sv))
-
-    return f
-
-
 def replay_exact(
     arm: ArmModel,
     x_start: np.ndarray,
@@ -179,22 +147,13 @@ def replay_exact(
     max_step_s: float,
     start_jump: np.ndarray | None = None,
 ) -> ReplayResult:
-    """Replay with the exact sensitivity: integrate (27) from (28) ∂X_P/∂D̂(0) = 0.
+    """Replay with the exact sensitivity: integrate (27) from (28) ∂X_P/∂D̂(0) = 0, with the
+    jumps (29) (:mod:`teleop.control.sensitivity`; compiled when the kernel is built).
 
     ``start_jump`` is ΔU of a shifted command instant exactly at the window start, if any.
     """
-    f = _augmented(arm)
-    x0 = np.array(x_start, dtype=float)
-    s0 = np.zeros(2 * NQ) if start_jump is None else _jump(arm, x0[:NQ], start_jump)
-    xs = np.concatenate((x0, s0))
-    for i, seg in enumerate(segments):
-        if i > 0:
-            xs[2 * NQ :] += _jump(arm, xs[:NQ], seg.u - segments[i - 1].u)
-        length = seg.end_s - seg.start_s
-        n = substeps(length, max_step_s)
-        for _ in range(n):
-            xs = rk4_step(f, xs, seg.u, length / n)
-    return ReplayResult(xs[: 2 * NQ], xs[2 * NQ :])
+    x_end, s = sensitivity.replay_exact(arm, x_start, segments, max_step_s, start_jump)
+    return ReplayResult(x_end, s)
 
 
 def replay_with_sensitivity(

@@ -35,7 +35,7 @@ import numpy as np
 from teleop.errors import TeleopError
 
 SOURCE = Path(__file__).with_name("rk4_kernel.cpp")
-VERSION = 2  # teleop_rk4_version() of the source; a library that says otherwise is refused
+VERSION = 3  # teleop_rk4_version() of the source; a library that says otherwise is refused
 FLAGS = ("-O2", "-std=c++17", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG",
          "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
          "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
@@ -157,6 +157,8 @@ def library() -> ctypes.CDLL | None:
     lib.teleop_rk4_run.restype = None
     lib.teleop_rk4_plant_step.argtypes = [p, p, p, ctypes.c_double, p, p]
     lib.teleop_rk4_plant_step.restype = ctypes.c_int
+    lib.teleop_rk4_exact.argtypes = [p, p, p, p, p, p, p, i64]
+    lib.teleop_rk4_exact.restype = None
     return lib
 
 
@@ -211,6 +213,7 @@ class Rk4Kernel:
         self._limits = np.array([lower, upper], dtype=float)
         self._u = np.empty(7)
         self._run_fn, self._step_fn = lib.teleop_rk4_run, lib.teleop_rk4_plant_step
+        self._exact_fn = lib.teleop_rk4_exact
         self._rows_p, self._u_p = _ptr(rows), _ptr(self._u)
         self._lower_p, self._upper_p = _ptr(self._limits[0]), _ptr(self._limits[1])
         self._size = 0
@@ -221,6 +224,8 @@ class Rk4Kernel:
         self._plan_h = np.empty(size)
         self._plan_n = np.empty(size, dtype=np.int64)
         self._plan_p = (_ptr(self._plan_u), _ptr(self._plan_h), _ptr(self._plan_n))
+        self._plan_du = np.empty((size, 7))
+        self._plan_jump = np.empty(size, dtype=np.int64)
         self._size = size
 
     def run(self, plan) -> None:
@@ -238,6 +243,29 @@ class Rk4Kernel:
             ns[k] = n
             k += 1
         self._run_fn(self._handle, self._rows_p, *self._plan_p, k)
+
+    def exact(self, xs: np.ndarray, plan) -> np.ndarray:
+        """The exact replay (:mod:`teleop.control.sensitivity`): for each (u, ΔU or None, h, n)
+        of ``plan``, the sensitivity's jump under ΔU if given, then n steps of h of the
+        augmented ODE under u, from ``xs`` (28,); returns the end state (a new array)."""
+        plan = list(plan)
+        while len(plan) > self._size:
+            self._grow(2 * self._size)
+        us, dus, jumps, hs, ns = (self._plan_u, self._plan_du, self._plan_jump, self._plan_h,
+                                  self._plan_n)  # fmt: skip
+        for k, (u, du, h, n) in enumerate(plan):
+            us[k] = u
+            jumps[k] = du is not None
+            if du is not None:
+                dus[k] = du
+            hs[k] = h
+            ns[k] = n
+        out = np.array(xs, dtype=float)
+        if out.shape != (28,):
+            raise ValueError(f"xs has shape {out.shape}, want (28,)")
+        self._exact_fn(self._handle, _ptr(out), _ptr(us), _ptr(dus), _ptr(jumps), _ptr(hs),
+                       _ptr(ns), len(plan))  # fmt: skip
+        return out
 
     def plant_step(self, u: np.ndarray, h: float) -> bool:
         """One step of ``h`` under ``u`` if the state and then the step's stages 2-4 lie within

@@ -17,6 +17,7 @@
 #include <string>
 
 #include <Eigen/Core>
+#include <pinocchio/algorithm/aba-derivatives.hpp>
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/multibody.hpp>
 
@@ -54,12 +55,66 @@ inline void advance(const double *x, const double *k, double c, double *y) {
   for (int j = 0; j < 2 * NQ; ++j) y[j] = x[j] + tmp[j];
 }
 
+// The exact replay's augmented state [q, v, s_q, s_v] (28 entries): the arm's state and its
+// sensitivity to D̂, as teleop.control.sensitivity's NumPy loop.
+constexpr int NX = 4 * NQ;
+
+// At y's (q, v) under u: q̈ (into a), the Jacobian J = [∂q̈/∂q, ∂q̈/∂q̇] (7 x 14, row-major) with
+// the damping's part, and M⁻¹ mirrored from its upper triangle plus 0.0 (minv, row-major), as
+// the NumPy loop's computeABADerivatives, where, add, mul and subtract.
+inline void derivatives(Kernel &k, const double *u, const double *y, double *a, double *J,
+                        double *minv, double *tau) {
+  const double *q = y, *v = y + NQ;
+  for (int j = 0; j < NQ; ++j) tau[j] = k.damping[j] * v[j];
+  for (int j = 0; j < NQ; ++j) tau[j] = u[j] - tau[j];
+  pinocchio::computeABADerivatives(k.model, k.data, ConstRef(ConstMap(q, NQ)),
+                                   ConstRef(ConstMap(v, NQ)), ConstRef(ConstMap(tau, NQ)));
+  const Eigen::MatrixXd &dq = k.data.ddq_dq, &dv = k.data.ddq_dv, &m = k.data.Minv;
+  for (int j = 0; j < NQ; ++j) a[j] = k.data.ddq[j];
+  for (int i = 0; i < NQ; ++i)
+    for (int j = 0; j < NQ; ++j) {
+      const double mirrored = (j >= i ? m(i, j) : m(j, i)) + 0.0;
+      minv[NQ * i + j] = mirrored;
+      J[2 * NQ * i + j] = dq(i, j);
+      J[2 * NQ * i + NQ + j] = dv(i, j) - mirrored * k.damping[j];
+    }
+}
+
+// out[i] = sum over j < cols of A[i][j] * x[j], summed in order from j = 0, for rows i < NQ:
+// the NumPy loop's multiply then add.accumulate along the row.
+inline void matvec(const double *A, int cols, const double *x, double *out) {
+  for (int i = 0; i < NQ; ++i) {
+    const double *row = A + cols * i;
+    double acc = row[0] * x[0];
+    for (int j = 1; j < cols; ++j) {
+      const double p = row[j] * x[j];
+      acc = acc + p;
+    }
+    out[i] = acc;
+  }
+}
+
+// The augmented slope at y: [v, q̈, s_v, J s]; with `du`, first the jump of s_v at y:
+// s_v += -(M⁻¹ du) (y is modified; J and M⁻¹ do not depend on s).
+inline void exact_slope(Kernel &k, const double *u, double *y, double *out, const double *du,
+                        double *J, double *minv, double *tau) {
+  derivatives(k, u, y, out + NQ, J, minv, tau);
+  if (du != nullptr) {
+    double jump[NQ];
+    matvec(minv, NQ, du, jump);
+    for (int j = 0; j < NQ; ++j) y[3 * NQ + j] = y[3 * NQ + j] + (-jump[j]);
+  }
+  for (int j = 0; j < NQ; ++j) out[j] = y[NQ + j];
+  for (int j = 0; j < NQ; ++j) out[2 * NQ + j] = y[3 * NQ + j];
+  matvec(J, 2 * NQ, y + 2 * NQ, out + 3 * NQ);
+}
+
 }  // namespace
 
 extern "C" {
 
 // The kernel's version: the Python side refuses a library built from another source.
-int teleop_rk4_version() { return 2; }
+int teleop_rk4_version() { return 3; }
 
 // A model of `njoints` revolute-Z joints (joint 0 the universe, as in Pinocchio): for joint
 // i >= 1, its parent, its placement (R row-major 3 x 3, then p) and its inertia (mass, lever,
@@ -120,6 +175,41 @@ void teleop_rk4_run(void *handle, double *rows, const double *u, const double *h
       for (int j = 0; j < 2 * NQ; ++j) acc[j] = acc[j] + r3[NQ + j];
       for (int j = 0; j < 2 * NQ; ++j) acc[j] = acc[j] * h6;
       for (int j = 0; j < 2 * NQ; ++j) x[j] = x[j] + acc[j];
+    }
+  }
+}
+
+// The exact replay: for each segment s < nseg in turn, if jump[s], the jump of the sensitivity
+// under du[s] at the segment's start, then n[s] RK4 steps of length h[s] of the augmented ODE
+// under the held input u[s], advancing xs (28 entries) in place.
+void teleop_rk4_exact(void *handle, double *xs, const double *u, const double *du,
+                      const int64_t *jump, const double *h, const int64_t *n, int64_t nseg) {
+  Kernel &k = *static_cast<Kernel *>(handle);
+  double k1[NX], k2[NX], k3[NX], k4[NX], y[NX], tmp[NX], acc[NX];
+  double J[NQ * 2 * NQ], minv[NQ * NQ], tau[NQ];
+  for (int64_t s = 0; s < nseg; ++s) {
+    const double *us = u + NQ * s;
+    const double hs = h[s], c = 0.5 * hs, h6 = hs / 6.0;
+    for (int64_t step = 0; step < n[s]; ++step) {
+      const double *d = (step == 0 && jump[s]) ? du + NQ * s : nullptr;
+      exact_slope(k, us, xs, k1, d, J, minv, tau);
+      for (int j = 0; j < NX; ++j) tmp[j] = k1[j] * c;
+      for (int j = 0; j < NX; ++j) y[j] = xs[j] + tmp[j];
+      exact_slope(k, us, y, k2, nullptr, J, minv, tau);
+      for (int j = 0; j < NX; ++j) tmp[j] = k2[j] * c;
+      for (int j = 0; j < NX; ++j) y[j] = xs[j] + tmp[j];
+      exact_slope(k, us, y, k3, nullptr, J, minv, tau);
+      for (int j = 0; j < NX; ++j) tmp[j] = k3[j] * hs;
+      for (int j = 0; j < NX; ++j) y[j] = xs[j] + tmp[j];
+      exact_slope(k, us, y, k4, nullptr, J, minv, tau);
+      // xs + (h/6) (((k1 + 2 k2) + 2 k3) + k4)
+      for (int j = 0; j < NX; ++j) tmp[j] = k2[j] * 2.0;
+      for (int j = 0; j < NX; ++j) acc[j] = k1[j] + tmp[j];
+      for (int j = 0; j < NX; ++j) tmp[j] = k3[j] * 2.0;
+      for (int j = 0; j < NX; ++j) acc[j] = acc[j] + tmp[j];
+      for (int j = 0; j < NX; ++j) acc[j] = acc[j] + k4[j];
+      for (int j = 0; j < NX; ++j) acc[j] = acc[j] * h6;
+      for (int j = 0; j < NX; ++j) xs[j] = xs[j] + acc[j];
     }
   }
 }
