@@ -157,8 +157,8 @@ def test_the_processes_threads_run_where_they_are_told():
         assert len(others) >= 3 and set(others.values()) == {rest}, others
         # busy-waiting: the loop is on its CPU all the time it waits
         cpu0 = operator.sample_cpu()
-        time.sleep(1.0)
-        assert operator.sample_cpu() - cpu0 > 0.25  # a waiting loop that slept: ~0
+        time.sleep(0.5)
+        assert operator.sample_cpu() - cpu0 > 0.12  # a waiting loop that slept: ~0
         for p in (operator, link):
             procs.stop(p)
 
