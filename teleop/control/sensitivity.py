@@ -7,12 +7,12 @@ integrated with the classical RK4 step (:func:`teleop.control.integrate.rk4_step
 steps of at most ``max_step_s`` per held segment.
 
 Every operation has a fixed order, so that the compiled kernel (``teleop_rk4_exact`` in
-``rk4_kernel.cpp``) repeats it bit for bit: ∂q̈/∂q, ∂q̈/∂q̇, M⁻¹ and q̈ come from one Pinocchio
-``computeABADerivatives`` (its q̈ is the articulated-body acceleration it computes along the way,
-which can differ from a separate ``aba`` call's in the last bits), and each matrix-vector product is an
-elementwise product summed along the row from the first column (``add.accumulate``), not BLAS
-(whose order depends on the build and the CPU). The jump's M⁻¹ is the one of the derivatives at
-the jump's state.
+``rk4_kernel.cpp``) repeats it bit for bit. ∂q̈/∂q, ∂q̈/∂q̇, M⁻¹ and q̈ come from one Pinocchio
+``computeABADerivatives``: its q̈ is the articulated-body acceleration it computes along the
+way, which can differ from a separate ``aba`` call's in the last bits. Each matrix-vector
+product is an elementwise product summed along the row from the first column
+(``add.accumulate``), not BLAS, whose order depends on the build and the CPU. The jump's M⁻¹ is
+the one of the derivatives at the jump's state.
 """
 
 from __future__ import annotations
