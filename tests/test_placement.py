@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import subprocess
 import sys
 import textwrap
@@ -19,7 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ports import free_port
+from ports import free_block, free_port
 from procs import Procs, wait_until
 
 from teleop.clock import ClockMode, WallClock
@@ -216,3 +217,25 @@ def test_a_polling_inbox_loses_nothing_and_keeps_each_keys_order(nap_s):
 def test_a_polling_inbox_refuses_a_negative_nap():
     with pytest.raises(ValueError, match="nap_s"):
         PollingInbox([], WallClock(), -1.0)
+
+
+@TWO_CPUS
+def test_an_isolated_demo_places_its_processes_and_writes_its_run(tmp_path):
+    """``teleop demo --isolate on`` end to end, 2 s in realtime: the control loop on the last
+    CPU, the plant, the link and the viewer told the rest, every report written. (Its timing is
+    the benchmark's business, and under a loaded test run the plant may hold: not asserted.)"""
+    allowed = sorted(os.sched_getaffinity(0))
+    r = subprocess.run(
+        [sys.executable, "-m", "teleop.cli", "demo", "--isolate", "on", "--duration", "2",
+         "--no-figures", "--allow-hold", "--name", "run", "--out", str(tmp_path),
+         "--base-port", str(free_block(4))],
+        capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert f"the operator's control loop on CPU {allowed[-1]}" in r.stderr, r.stderr
+    logs = tmp_path / "run" / "logs"
+    assert f"control loop on CPU {allowed[-1]}, busy-waiting" in (logs / "operator.log").read_text()
+    for name in ("metrics.json", "plant_report.json", "link_report.json", "operator_stats.json"):
+        assert (tmp_path / "run" / name).is_file(), (name, r.stderr[-800:])
+    # 0 converged, 3 diverged, 2 not a valid experiment; a process that failed says so
+    failed = re.search(r"exited (at start|early|with errors)|failed \(exit", r.stderr)
+    assert r.returncode in (0, 2, 3) and failed is None, r.stderr[-800:]

@@ -544,7 +544,8 @@ class PollingInbox:
 
     ``get`` polls every ``nap_s`` while it waits. With ``nap_s=0`` it never sleeps: for a thread
     with a CPU of its own (``teleop operator --control-cpu``), which then starts each tick with
-    its caches warm and sees a sample within a microsecond or so (docs/performance.md).
+    its caches warm and takes a sample as soon as Zenoh has put it in the channel
+    (docs/performance.md).
 
     Args:
         subscribers: The subscribers, polled in this order.
