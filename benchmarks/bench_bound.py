@@ -9,9 +9,12 @@ dynamics; ratios from one run are robust on a noisy machine, absolute times are 
 Figures: the aba cost; a 0.9-s prediction ÷ its bound; a controller tick ÷ its bound (the
 paper-under run's ticks); a 1-kHz plant step ÷ its bound; ``paper-under`` in process: its
 real-time factor and its wall time ÷ the bound of every Pinocchio call in the run; the exact
-gradient's tick ÷ the identity's.
+gradient's tick ÷ the identity's; then the realtime demo at 100 and 200 Hz, as
+``bench_realtime.py`` prints it (ticks, deadlines, CPU per process, the added delay and its
+parts), unless ``--no-realtime``.
 
-Usage: ``.venv/bin/python benchmarks/bench_bound.py [--repeat N]``.
+Usage: ``.venv/bin/python benchmarks/bench_bound.py [--repeat N] [--no-realtime]
+[--isolate on|off|auto]``.
 """
 
 from __future__ import annotations
@@ -20,10 +23,12 @@ import argparse
 import os
 import platform
 import sys
+import tempfile
 import time
 import timeit
 from collections import Counter
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -268,6 +273,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="paper-under runs to time (best)")
     ap.add_argument("--no-exact", action="store_true", help="skip the exact-gradient comparison")
+    ap.add_argument("--no-realtime", action="store_true", help="skip the realtime demos")
+    ap.add_argument("--isolate", default="on", choices=("auto", "on", "off"),
+                    help="the realtime demos' --isolate (default: on)")  # fmt: skip
     args = ap.parse_args()
     arm = load_arm()
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
@@ -308,6 +316,16 @@ def main() -> None:
         print(f"exact-gradient tick p50 {p50['exact'] * 1e3:.3f} ms ÷ identity's "
               f"{p50['identity'] * 1e3:.3f} ms = "
               f"{p50['exact'] / p50['identity']:.2f}x")  # fmt: skip
+    if not args.no_realtime:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        import bench_realtime
+
+        print(f"\nthe realtime demo, --isolate {args.isolate} "
+              f"(load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}):")  # fmt: skip
+        with tempfile.TemporaryDirectory(prefix="bench-bound-") as tmp:
+            for i, rate in enumerate((100.0, 200.0)):
+                m = bench_realtime.run_demo(rate, 5, Path(tmp), 27447 + 4 * i, args.isolate)
+                bench_realtime.report(rate, m)
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
