@@ -195,6 +195,17 @@ def test_node_rejects_bad_control_with_one_line():
     assert get.op == "get" and get.settings["delay_s"] == 0.0
 
 
+def test_a_flood_of_control_requests_is_answered_a_pass_at_a_time():
+    """40 ``link/control`` gets waiting: a pass answers 16 (MAX_QUERIES_PER_PASS), the oldest
+    first, so the releases between passes are not held up; three passes answer them all."""
+    bus = MemoryBus(WallClock())
+    node = LinkNode(LinkLoopConfig(), KEYS, bus, WallClock())
+    qs = [bus.query(KEYS.link_control, None) for _ in range(40)]
+    for answered in (16, 32, 40):
+        node.serve(bus.queryable(KEYS.link_control))
+        assert [q.ok is not None for q in qs] == [True] * answered + [False] * (40 - answered)
+
+
 # -- the command line ------------------------------------------------------------------------------
 
 

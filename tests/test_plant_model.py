@@ -54,7 +54,8 @@ from teleop.sim.gate import GateConfig
 from teleop.sim.plant import Arrival, Plant
 from teleop.trajectory import pick_and_place
 from teleop.transport.acl import ROLES, access_control
-from teleop.transport.memory import MemoryBus
+from teleop.transport.base import MAX_QUERIES_PER_PASS, waiting
+from teleop.transport.memory import MemoryBus, MemoryQueries, MemoryQuery
 from teleop.transport.zenoh_io import (
     Security,
     ZenohConfig,
@@ -338,3 +339,30 @@ def test_teleop_plant_model_against_a_secure_compensating_plant(arm, tmp_path):
         assert plant.alive()
         assert procs.stop(plant) == 0
     assert "Traceback" not in plant.log_text()
+
+
+def test_a_flood_of_queries_is_answered_a_pass_at_a_time(arm):
+    """100 model queries and 100 control queries waiting: each pass answers the 16 oldest of
+    each (MAX_QUERIES_PER_PASS), so a flood delays the answers, not the loop's physics and
+    states; after 7 passes every one is answered, exactly once, in order."""
+    node = node_for(arm, rate_hz=50.0)
+    bus = node.transport
+    models = [bus.query(KEYS.plant_model, None) for _ in range(100)]
+    controls = [bus.query(KEYS.plant_control, ask("status")) for _ in range(100)]
+    for n in range(1, 8):
+        node.serve_model(bus.queryable(KEYS.plant_model))
+        node.serve(bus.queryable(KEYS.plant_control))
+        answered = min(100, n * MAX_QUERIES_PER_PASS)
+        for qs in (models, controls):
+            done = [q.ok is not None or q.error is not None for q in qs]
+            assert done == [True] * answered + [False] * (100 - answered)
+    assert all(q.ok is not None for q in models + controls)
+    assert node.queries == 200
+
+
+def test_waiting_takes_at_most_the_limit_oldest_first():
+    qs = MemoryQueries()
+    qs.waiting.extend(MemoryQuery(bytes([i])) for i in range(5))
+    assert [q.payload for q in waiting(qs, 3)] == [b"\x00", b"\x01", b"\x02"]
+    assert [q.payload for q in waiting(qs, 3)] == [b"\x03", b"\x04"]
+    assert list(waiting(qs, 3)) == []

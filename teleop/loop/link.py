@@ -54,7 +54,7 @@ from teleop.messages import (
 from teleop.settings.flags import flag
 from teleop.settings.link import apply_settings, settings_of, wire_settings
 from teleop.stats import summary
-from teleop.transport.base import Inbox, Queries, Sample, Transport
+from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
 
 COMMAND = "command"
@@ -361,8 +361,9 @@ class LinkNode:
         return self.clock.now_s()
 
     def serve(self, queries: Queries) -> None:
-        """Answer every waiting ``link/control`` request."""
-        while (query := queries.try_recv()) is not None:
+        """Answer the waiting ``link/control`` requests, up to MAX_QUERIES_PER_PASS of them (the
+        rest on the next pass)."""
+        for query in waiting(queries):
             try:
                 query.reply(self.control(query.payload))
             except ControlRejectedError as e:

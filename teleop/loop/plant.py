@@ -41,7 +41,7 @@ from teleop.messages import (
 from teleop.robot.arm import NQ
 from teleop.settings.flags import flag
 from teleop.sim.plant import Arrival, Plant
-from teleop.transport.base import Inbox, Queries, Sample, Transport
+from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
 
 #: Tolerance when comparing plant times on a grid, in [s] (as BREAKPOINT_TOL_S in the plant).
@@ -386,8 +386,9 @@ class PlantNode:
     # --- control ---------------------------------------------------------------------------
 
     def serve(self, queries: Queries) -> None:
-        """Answer every waiting ``plant/control`` request."""
-        while (query := queries.try_recv()) is not None:
+        """Answer the waiting ``plant/control`` requests, up to MAX_QUERIES_PER_PASS of them (the
+        rest on the next pass)."""
+        for query in waiting(queries):
             self.queries += 1
             reply = self.control(query.payload)
             if isinstance(reply, str):
@@ -420,10 +421,10 @@ class PlantNode:
     # --- model -----------------------------------------------------------------------------
 
     def serve_model(self, queries: Queries) -> None:
-        """Answer every waiting ``plant/model`` query with the encoded PlantModel, or a one-line
-        error. The query is a bare get or carries a PlantControl with op "model"; nothing
-        changes (under ``--secure`` every role may ask)."""
-        while (query := queries.try_recv()) is not None:
+        """Answer the waiting ``plant/model`` queries (up to MAX_QUERIES_PER_PASS a pass) with
+        the encoded PlantModel, or a one-line error. The query is a bare get or carries a
+        PlantControl with op "model"; nothing changes (under ``--secure`` every role may ask)."""
+        for query in waiting(queries):
             self.queries += 1
             try:
                 if query.payload and decode(query.payload, PlantControl).op != "model":

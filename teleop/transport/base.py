@@ -9,7 +9,7 @@ bytes.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -88,3 +88,17 @@ class Transport(Protocol):
     def announce(self, key: str) -> None:
         """Declare a liveliness token on ``key`` for the transport's lifetime."""
         ...
+
+
+#: Most requests a loop answers in one pass; the rest wait for its next pass, so that a flood of
+#: requests delays the answers, not the physics, the releases or the states between them.
+MAX_QUERIES_PER_PASS = 16
+
+
+def waiting(queries: Queries, limit: int = MAX_QUERIES_PER_PASS) -> Iterator[Query]:
+    """Up to ``limit`` of the requests waiting at ``queries``, oldest first."""
+    for _ in range(limit):
+        query = queries.try_recv()
+        if query is None:
+            return
+        yield query
