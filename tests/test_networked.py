@@ -132,8 +132,10 @@ def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():
 
         def on_new_delay(d: float) -> bool:
             # at most 0.02 s under it, and over it by at most what the loop adds to the link's
-            # delay, as in test_b (a few ms idle; up to 27 ms seen in a fresh-clone suite run)
-            return -0.02 <= d - 0.7 <= 0.05
+            # delay, as in test_b: a few ms idle, but under the suite's load up to 27 ms and once
+            # 51 ms seen (a loaded run's states were up to 81 ms old at p99); 0.08 s still tells
+            # the new delay (0.7 s) from the old (0.4 s) and from an overshoot
+            return -0.02 <= d - 0.7 <= 0.08
 
         # After the ramp, D̂ settles on the new delay: how soon depends on the motion's phase
         # (at rest the replay carries no gradient) and on the load, so the wait is for the event
