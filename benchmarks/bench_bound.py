@@ -323,8 +323,10 @@ def main() -> None:
         print(f"\nthe realtime demo, --isolate {args.isolate} "
               f"(load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}):")  # fmt: skip
         with tempfile.TemporaryDirectory(prefix="bench-bound-") as tmp:
-            for i, rate in enumerate((100.0, 200.0)):
-                m = bench_realtime.run_demo(rate, 5, Path(tmp), 27447 + 4 * i, args.isolate)
+            for i, rate in enumerate(bench_realtime.RATES_HZ):
+                port = bench_realtime.BASE_PORT + 4 * i
+                m = bench_realtime.run_demo(rate, bench_realtime.REPEAT, Path(tmp), port,
+                                            args.isolate)  # fmt: skip
                 bench_realtime.report(rate, m)
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 

@@ -37,6 +37,9 @@ import time
 from pathlib import Path
 
 PROCESSES = ("plant", "link", "viewer", "operator")
+RATES_HZ = (100.0, 200.0)
+REPEAT = 5  # motions per run (6 s each)
+BASE_PORT = 27447  # first of 4 ports per run
 
 
 def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str) -> dict:
@@ -84,9 +87,10 @@ def report(rate: float, m: dict) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rates", default="100,200", help="control rates [Hz], comma-separated")
-    ap.add_argument("--repeat", type=int, default=5, help="motions per run (6 s each)")
-    ap.add_argument("--base-port", type=int, default=27447, help="first of 4 ports per run")
+    ap.add_argument("--rates", default=",".join(f"{r:g}" for r in RATES_HZ),
+                    help="control rates [Hz], comma-separated")  # fmt: skip
+    ap.add_argument("--repeat", type=int, default=REPEAT, help="motions per run (6 s each)")
+    ap.add_argument("--base-port", type=int, default=BASE_PORT, help="first of 4 ports per run")
     ap.add_argument("--isolate", default="on", choices=("auto", "on", "off"),
                     help="the demo's --isolate (default: on: the control loop on a CPU of its "
                     "own, busy-waiting)")  # fmt: skip

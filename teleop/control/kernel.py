@@ -228,29 +228,34 @@ class Rk4Kernel:
         self._plan_jump = np.empty(size, dtype=np.int64)
         self._size = size
 
+    def _reserve(self, n: int) -> None:
+        """Make the plan buffers hold at least ``n`` segments (their contents are not kept)."""
+        size = self._size
+        while size < n:
+            size *= 2
+        if size != self._size:
+            self._grow(size)
+
     def run(self, plan) -> None:
         """For each (u, h, n) of ``plan`` in turn, n steps of h under u, on the rows."""
+        plan = plan if isinstance(plan, list | tuple) else list(plan)
+        self._reserve(len(plan))
         us, hs, ns = self._plan_u, self._plan_h, self._plan_n
-        k = 0
-        for u, h, n in plan:
-            if k == self._size:
-                old = us[:k].copy(), hs[:k].copy(), ns[:k].copy()
-                self._grow(2 * self._size)
-                us, hs, ns = self._plan_u, self._plan_h, self._plan_n
-                us[:k], hs[:k], ns[:k] = old
+        for k, (u, h, n) in enumerate(plan):
             us[k] = u
             hs[k] = h
             ns[k] = n
-            k += 1
-        self._run_fn(self._handle, self._rows_p, *self._plan_p, k)
+        self._run_fn(self._handle, self._rows_p, *self._plan_p, len(plan))
 
     def exact(self, xs: np.ndarray, plan) -> np.ndarray:
         """The exact replay (:mod:`teleop.control.sensitivity`): for each (u, ΔU or None, h, n)
         of ``plan``, the sensitivity's jump under ΔU if given, then n steps of h of the
         augmented ODE under u, from ``xs`` (28,); returns the end state (a new array)."""
-        plan = list(plan)
-        while len(plan) > self._size:
-            self._grow(2 * self._size)
+        out = np.array(xs, dtype=float)
+        if out.shape != (28,):
+            raise ValueError(f"xs has shape {out.shape}, want (28,)")
+        plan = plan if isinstance(plan, list | tuple) else list(plan)
+        self._reserve(len(plan))
         us, dus, jumps, hs, ns = (self._plan_u, self._plan_du, self._plan_jump, self._plan_h,
                                   self._plan_n)  # fmt: skip
         for k, (u, du, h, n) in enumerate(plan):
@@ -260,9 +265,6 @@ class Rk4Kernel:
                 dus[k] = du
             hs[k] = h
             ns[k] = n
-        out = np.array(xs, dtype=float)
-        if out.shape != (28,):
-            raise ValueError(f"xs has shape {out.shape}, want (28,)")
         self._exact_fn(self._handle, _ptr(out), _ptr(us), _ptr(dus), _ptr(jumps), _ptr(hs),
                        _ptr(ns), len(plan))  # fmt: skip
         return out
