@@ -42,14 +42,16 @@ from teleop.messages import (
     encode,
 )
 from teleop.recording import paths
+from teleop.recording.arm3d import ArmVisual
+from teleop.recording.live import set_timelines
 from teleop.recording.readback import component_series, entity_paths, has_blueprint, scalar_series
 from teleop.recording.streams import close_stream, decimate, open_stream
 from teleop.recording.traces import send_series
-from teleop.robot import ARM_JOINTS
+from teleop.robot import ARM_JOINTS, load_arm
 from teleop.transport.base import Sample
 from teleop.transport.memory import MemoryInbox
 from teleop.transport.zenoh_io import ZenohConfig, open_session, wait_for_liveliness
-from teleop_viewer.columns import ScalarColumns
+from teleop_viewer.columns import PoseColumns, ScalarColumns
 from teleop_viewer.config import LoopConfig, ViewerConfig
 from teleop_viewer.loop import run_loop
 from teleop_viewer.main import config_from_args, register, run_command
@@ -595,6 +597,58 @@ def test_scalar_columns_store_what_send_columns_stores(tmp_path):
             assert np.array_equal(tc, tb) and np.array_equal(vc, vb), (entity, timeline)
         assert scalar_metadata(cols, entity) == scalar_metadata(bulk, entity)
     np.testing.assert_array_equal(stored_column(cols, entities[0], paths.SIM_TIME)[1], values[:, 0])
+
+
+def field_metadata(path: Path, entity: str, component: str) -> dict[bytes, bytes]:
+    """The Arrow field metadata (the component descriptor) of ``entity``'s stored ``component``."""
+    for chunk in RrdReader(str(path)).store().stream().filter(content=entity, components=component):
+        if chunk.entity_path == entity:
+            schema = chunk.to_record_batch().schema
+            return dict(
+                schema.field(next(n for n in schema.names if n.endswith(component))).metadata
+            )
+    raise KeyError(entity)
+
+
+@pytest.mark.integration
+def test_pose_columns_store_what_log_pose_stores(tmp_path):
+    """The viewer's buffered 3D frames, flushed in several batches, read back as one
+    ``log_pose`` per frame: every moving part, both timelines, the SDK's descriptors."""
+    visual = ArmVisual(load_arm())
+    rng = np.random.default_rng(8)
+    n = 11
+    t_s = np.cumsum(rng.uniform(0.01, 0.08, n))
+    wall_s = 1.7e9 + t_s + rng.uniform(0, 1e-3, n)
+    q = rng.uniform(-0.8, 0.8, (n, 7))
+    live, cols = tmp_path / "live.rrd", tmp_path / "columns.rrd"
+    rec = open_stream("teleop-test", "live", save_path=live)
+    for k in range(n):
+        set_timelines(rec, t_s[k], wall_s[k])
+        visual.log_pose(rec, q[k])
+    close_stream(rec)
+    rec = open_stream("teleop-test", "columns", save_path=cols)
+    buf = PoseColumns([g.entity for g in visual.moving], capacity=4)  # 3 batches
+    sent = 0
+    for k in range(n):
+        if buf.full:
+            sent += buf.flush(rec)
+        buf.add(t_s[k], wall_s[k], *visual.moving_poses(q[k]))
+    sent += buf.flush(rec)
+    close_stream(rec)
+    assert sent == n and len(buf) == 0 and len(visual.moving) > 10
+    for g in visual.moving:
+        for component in ("Transform3D:translation", "Transform3D:mat3x3"):
+            for timeline in (paths.SIM_TIME, paths.WALL_TIME):
+                tl, vl = component_series(live, g.entity, component, timeline)
+                tc, vc = component_series(cols, g.entity, component, timeline)
+                assert len(tl) == n and np.array_equal(tc, tl) and np.array_equal(vc, vl)
+            assert field_metadata(cols, g.entity, component) == field_metadata(
+                live, g.entity, component
+            )
+    hand = visual.moving[-1]
+    _, v = component_series(cols, hand.entity, "Transform3D:translation")
+    expected = visual.placements(q[-1])[hand.index].translation
+    np.testing.assert_allclose(v[-1, 0], expected, atol=1e-6)  # float32 storage
 
 
 def _telemetry(t_s: float, wall_s: float) -> ControllerTelemetry:

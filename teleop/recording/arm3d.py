@@ -126,6 +126,19 @@ class ArmVisual:
         pairs = zip(self.parts, self._joint_to_part, strict=True)
         return [oMi[p.parent_joint] * m for p, m in pairs]
 
+    def moving_poses(self, q7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of each moving geometry (``moving`` order) with the arm at ``q7``.
+
+        Args:
+            q7: Right-arm joint positions, shape (7,), in [rad].
+
+        Returns:
+            Translations, shape (M, 3), in [m], and rotation matrices, shape (M, 3, 3).
+        """
+        placements = self.placements(q7)
+        moving = [placements[g.index] for g in self.moving]
+        return np.array([m.translation for m in moving]), np.array([m.rotation for m in moving])
+
     def log_static(
         self, rec: rr.RecordingStream, q7: np.ndarray | None = None, *, prefix: str = ""
     ) -> None:
@@ -155,10 +168,8 @@ class ArmVisual:
             q7: Right-arm joint positions, shape (7,), in [rad].
             prefix: Prepended to every entity path.
         """
-        placements = self.placements(q7)
-        moving = [placements[g.index] for g in self.moving]
-        translations = arrow_log.translation_array(np.array([m.translation for m in moving]))
-        rotations = arrow_log.mat3x3_array(np.array([m.rotation for m in moving]))
+        t, r = self.moving_poses(q7)
+        translations, rotations = arrow_log.translation_array(t), arrow_log.mat3x3_array(r)
         for i, g in enumerate(self.moving):
             rec.log(
                 paths.under(prefix, g.entity),
@@ -189,10 +200,7 @@ class ArmVisual:
         translations = np.empty((m, n, 3))
         rotations = np.empty((m, n, 3, 3))
         for k in range(n):
-            placements = self.placements(q[k])
-            for i, g in enumerate(self.moving):
-                translations[i, k] = placements[g.index].translation
-                rotations[i, k] = placements[g.index].rotation
+            translations[:, k], rotations[:, k] = self.moving_poses(q[k])
         index = [rr.TimeColumn(paths.SIM_TIME, duration=paths.sim_time_ns(t_s))]
         for i, g in enumerate(self.moving):
             columns = rr.Transform3D.columns(translation=translations[i], mat3x3=rotations[i])

@@ -59,11 +59,23 @@ def mat3x3_array(rotations: np.ndarray) -> pa.Array:
 
 
 @functools.cache
-def _scalar_metadata() -> dict[bytes, bytes]:
-    # Read off a one-row chunk built by the SDK, so that the descriptor (archetype, component,
-    # component type: what makes the viewer plot the column) is the SDK's, never re-typed here.
-    chunk = Chunk.from_columns("/", [], rr.Scalars.columns(scalars=[0.0]))
-    return dict(chunk.to_record_batch().schema.field(SCALAR.component).metadata)
+def _sdk_metadata(component: str) -> dict[bytes, bytes]:
+    # Read off one-row chunks built by the SDK, so that each descriptor (archetype, component,
+    # component type: what makes the viewer plot or place the column) is the SDK's, never
+    # re-typed here.
+    scalars = Chunk.from_columns("/", [], rr.Scalars.columns(scalars=[0.0]))
+    poses = Chunk.from_columns(
+        "/", [], rr.Transform3D.columns(translation=[[0.0, 0.0, 0.0]], mat3x3=[np.eye(3)])
+    )
+    for chunk in (scalars, poses):
+        schema = chunk.to_record_batch().schema
+        if component in schema.names:
+            return dict(schema.field(component).metadata)
+    raise KeyError(component)
+
+
+def _field(entity: str, component: str, arrow_type: pa.DataType) -> pa.Field:
+    return pa.field(f"{entity}:{component}", arrow_type, metadata=_sdk_metadata(component))
 
 
 def scalar_field(entity: str) -> pa.Field:
@@ -80,4 +92,15 @@ def scalar_field(entity: str) -> pa.Field:
     Returns:
         A float64 field.
     """
-    return pa.field(f"{entity}:{SCALAR.component}", pa.float64(), metadata=_scalar_metadata())
+    return _field(entity, SCALAR.component, pa.float64())
+
+
+def pose_fields(entity: str) -> tuple[pa.Field, pa.Field]:
+    """The fields of ``entity``'s ``Transform3D`` translation and rotation in a record batch
+    (as :func:`scalar_field`): the columns :func:`translation_array` and
+    :func:`mat3x3_array` make, with the descriptors ``send_columns(entity, ...,
+    rr.Transform3D.columns(translation=..., mat3x3=...))`` would store."""
+    return (
+        _field(entity, TRANSLATION.component, pa.list_(_F32, 3)),
+        _field(entity, MAT3X3.component, pa.list_(_F32, 9)),
+    )

@@ -1,19 +1,17 @@
-"""Logging at the current time of a stream: the timelines, plant modes and plant counters.
+"""Logging at the current time of a stream: the timelines and plant modes.
 
 For events that come one at a time (a mode change, a status message), on the entities of
 :mod:`teleop.recording.paths`. Streams of many rows go in columns instead: whole runs with
-``send_columns`` (:mod:`teleop.recording.traces`), live rows in one ``send_record_batch`` per
-flush (fields from :func:`teleop.recording.arrow_log.scalar_field`).
+``send_columns`` (:mod:`teleop.recording.traces`), live rows (the plant counters among them) in
+one ``send_record_batch`` per flush (fields from :mod:`teleop.recording.arrow_log`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import numpy as np
 import rerun as rr
 
-from teleop.recording import arrow_log, paths
+from teleop.recording import paths
 
 
 def set_timelines(rec: rr.RecordingStream, sim_s: float, wall_s: float | None = None) -> None:
@@ -42,17 +40,3 @@ def log_plant_mode(rec: rr.RecordingStream, mode: str, *, level: str = "INFO") -
         level: Log level shown by the viewer (``"INFO"``, ``"WARN"``, ...).
     """
     rec.log(paths.PLANT_MODE, rr.TextLog(mode, level=level))
-
-
-def log_plant_counters(rec: rr.RecordingStream, counters: Mapping[str, float]) -> None:
-    """Log plant counters (``/plant/counters/<name>``) at the current time of ``rec``.
-
-    Args:
-        rec: The recording.
-        counters: Counter name -> value.
-    """
-    values = arrow_log.scalar_array(np.fromiter(map(float, counters.values()), dtype=float))
-    for i, name in enumerate(counters):
-        rec.log(
-            paths.plant_counter(name), [arrow_log.described(values.slice(i, 1), arrow_log.SCALAR)]
-        )

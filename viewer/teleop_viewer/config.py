@@ -58,9 +58,9 @@ class LoopConfig:
         help="stop after this many wall seconds",
         show_default="never",
     )
-    flush_interval_s: float = 0.1
+    flush_interval_s: float = 0.25
     counters_interval_s: float = 1.0
-    poll_interval_s: float = 0.02
+    poll_interval_s: float = 0.05
     max_drain: int = 2000
     queue_capacity: int = 65536
 

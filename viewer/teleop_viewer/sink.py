@@ -22,7 +22,7 @@ only ``state/raw``, the plant's truth, is logged, unless no ``state/raw`` has be
 Commands and lockstep batches are counted, not logged (the telemetry carries what they hold).
 
 The high-rate streams go through :class:`~teleop_viewer.columns.ScalarColumns` (a few µs per
-message); the caller calls :meth:`ViewerSink.flush` every ~0.1 s. Nothing the sink receives can
+message); the caller calls :meth:`ViewerSink.flush` every ~0.25 s. Nothing the sink receives can
 make it raise: undecodable payloads are counted per key.
 """
 
@@ -47,10 +47,10 @@ from teleop.messages import (
 )
 from teleop.recording import paths
 from teleop.recording.arm3d import ArmVisual
-from teleop.recording.live import log_plant_counters, log_plant_mode, set_timelines
+from teleop.recording.live import log_plant_mode, set_timelines
 from teleop.recording.styles import log_styles
 from teleop.robot.arm import ARM_JOINTS
-from teleop_viewer.columns import ScalarColumns
+from teleop_viewer.columns import PoseColumns, ScalarColumns
 from teleop_viewer.timelines import FrameGate, TimeMapper
 
 LINK_CHANGES = "/link/changes"
@@ -158,7 +158,15 @@ class ViewerSink:
             [paths.DELAY_TRUE, paths.LINK_DELIVERED, paths.LINK_DROPPED], capacity
         )
         self._realized = ScalarColumns([paths.LINK_REALIZED_DELAY_S], capacity)
-        self._buffers = (self._state, self._ctrl, self._errors, self._link, self._realized)
+        counters = [paths.plant_counter(n) for n in PlantStatus.COUNTERS]
+        self._plant = ScalarColumns(counters, capacity)
+        self._poses = (
+            None if visual is None else PoseColumns([g.entity for g in visual.moving], capacity)
+        )
+        self._buffers: tuple[ScalarColumns | PoseColumns, ...] = (
+            self._state, self._ctrl, self._errors, self._link, self._realized, self._plant,
+            *(() if self._poses is None else (self._poses,)),
+        )  # fmt: skip
         nq = len(j)
         self._q_ring = np.zeros((_PAIRING_WINDOW, nq))
         self._q_seq = np.full(_PAIRING_WINDOW, -1, dtype=np.int64)
@@ -247,9 +255,10 @@ class ViewerSink:
         if msg.mode != self._mode:
             set_timelines(self.rec, sim_s, wall_s)
             self._log_mode(msg.mode, "")
-        if self._frames is not None and self._frames.due(sim_s):
-            set_timelines(self.rec, sim_s, wall_s)
-            self.visual.log_pose(self.rec, msg.q)  # type: ignore[union-attr]
+        if self._poses is not None and self._frames is not None and self._frames.due(sim_s):
+            if self._poses.full:
+                self._poses.flush(self.rec)
+            self._poses.add(sim_s, wall_s, *self.visual.moving_poses(msg.q))  # type: ignore[union-attr]
 
     def _on_controller(self, msg: ControllerTelemetry) -> None:
         sim_s, wall_s = self.times.stamp(msg)
@@ -305,10 +314,15 @@ class ViewerSink:
             self._realized.row(sim_s, wall_s)[0] = msg.realized_delay_s
 
     def _on_plant_status(self, msg: PlantStatus) -> None:
-        set_timelines(self.rec, *self.times.stamp(msg))
-        log_plant_counters(self.rec, {name: getattr(msg, name) for name in msg.COUNTERS})
+        sim_s, wall_s = self.times.stamp(msg)
+        if self._plant.full:
+            self._plant.flush(self.rec)
+        row = self._plant.row(sim_s, wall_s)
+        for i, name in enumerate(msg.COUNTERS):
+            row[i] = getattr(msg, name)
         # The state reports a change first; the status may add why (a HOLD's reason).
         if msg.mode != self._mode or (msg.hold_reason and msg.hold_reason != self._reason):
+            set_timelines(self.rec, sim_s, wall_s)
             self._log_mode(msg.mode, msg.hold_reason)
 
     def _log_mode(self, mode: str, reason: str) -> None:
