@@ -54,8 +54,8 @@ from teleop.sim.gate import GateConfig
 from teleop.sim.plant import Arrival, Plant
 from teleop.trajectory import pick_and_place
 from teleop.transport.acl import ROLES, access_control
-from teleop.transport.base import MAX_QUERIES_PER_PASS, waiting
-from teleop.transport.memory import MemoryBus, MemoryQueries, MemoryQuery
+from teleop.transport.base import MAX_QUERIES_PER_PASS, Sample, waiting
+from teleop.transport.memory import MemoryBus, MemoryInbox, MemoryQueries, MemoryQuery
 from teleop.transport.zenoh_io import (
     Security,
     ZenohConfig,
@@ -366,3 +366,19 @@ def test_waiting_takes_at_most_the_limit_oldest_first():
     assert [q.payload for q in waiting(qs, 3)] == [b"\x00", b"\x01", b"\x02"]
     assert [q.payload for q in waiting(qs, 3)] == [b"\x03", b"\x04"]
     assert list(waiting(qs, 3)) == []
+
+
+def test_a_command_arrives_when_it_was_received_not_when_the_loop_took_it(arm):
+    """Realtime: each command acts from its transport's receive stamp, in queue order, within
+    [the plant's time, the present]: the loop's own wake-up adds no delay to the arm's."""
+    node = node_for(arm)
+    node.plant.run_until(0.010)
+    inbox = MemoryInbox()
+    stamps = (0.0123, 0.0120, 0.0150, 0.005, 0.5)  # out of order, before the plant, ahead
+    samples = [Sample(KEYS.command, bytes([i]), t) for i, t in enumerate(stamps)]
+    for sample in samples[1:]:
+        inbox.put(sample)
+    arrivals = node.arrivals(inbox, samples[0], 0.020)
+    assert [a.payload for a in arrivals] == [s.payload for s in samples]  # queue order kept
+    assert [a.t_s for a in arrivals] == [0.0123, 0.0123, 0.0150, 0.0150, 0.020]
+    assert len(inbox) == 0 and node.arrivals(MemoryInbox(), None, 0.020) == []

@@ -368,11 +368,21 @@ class PlantNode:
     # --- realtime --------------------------------------------------------------------------
 
     def arrivals(self, inbox: Inbox, first: Sample | None, t_s: float) -> list[Arrival]:
-        """``first`` and every command waiting (up to MAX_DRAIN), arriving at plant time ``t_s``,
-        aged by the clock's wall time."""
-        out = [] if first is None else [Arrival(t_s, first.payload, self.clock.wall_s())]
-        while len(out) < MAX_DRAIN and (s := inbox.get_nowait()) is not None:
-            out.append(Arrival(t_s, s.payload, self.clock.wall_s()))
+        """``first`` and every command waiting (up to MAX_DRAIN), aged by the clock's wall time.
+
+        Each arrives at the plant time its transport received it (``Sample.t_recv_s``, stamped
+        on Zenoh's receiving thread by the same clock), not when this loop woke up to take it:
+        the loop's wake-up is the simulator's latency, not the arm's. The times are kept in
+        queue order and within [the plant's time, ``t_s``] (a sample stamped before the plant's
+        clock was reset, or while the last pass integrated past it, arrives at once).
+        """
+        out: list[Arrival] = []
+        t = self.plant.t_s
+        s = first
+        while s is not None:
+            t = min(max(t, s.t_recv_s), t_s)
+            out.append(Arrival(t, s.payload, self.clock.wall_s()))
+            s = inbox.get_nowait() if len(out) < MAX_DRAIN else None
         if out:
             self.note_commands()
         return out
