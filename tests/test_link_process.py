@@ -27,7 +27,14 @@ from procs import Procs, wait_until
 from teleop.cli import main as cli_main
 from teleop.clock import ClockMode, SimClock, WallClock
 from teleop.link import LinkModel
-from teleop.loop.link import COMMAND, STATE, ControlRejectedError, LinkLoopConfig, LinkNode
+from teleop.loop.link import (
+    COMMAND,
+    STATE,
+    ControlRejectedError,
+    LinkLoopConfig,
+    LinkNode,
+    run_realtime,
+)
 from teleop.messages import (
     CommandBatch,
     JointState,
@@ -204,6 +211,87 @@ def test_a_flood_of_control_requests_is_answered_a_pass_at_a_time():
     for answered in (16, 32, 40):
         node.serve(bus.queryable(KEYS.link_control))
         assert [q.ok is not None for q in qs] == [True] * answered + [False] * (40 - answered)
+
+
+def realtime_node(**settings) -> tuple[LinkNode, MemoryBus]:
+    """A realtime LinkNode on an in-memory bus and a wall clock; ``settings``: command path."""
+    clock = WallClock()
+    bus = MemoryBus(clock)
+    config = LinkLoopConfig(command=config_from_settings(settings))
+    return LinkNode(config, KEYS, bus, clock), bus
+
+
+def test_an_unimpaired_path_forwards_on_the_receiving_thread_itself():
+    """A message due at once goes out inside ``arrive`` (no wait for the loop); a delayed one is
+    queued, and the loop is woken only when the next release moves earlier."""
+    node, bus = realtime_node(delay_s=0.5)
+    states, commands = bus.subscribe([KEYS.state]), bus.subscribe([KEYS.command])
+    telemetry = bus.subscribe([KEYS.link_telemetry])
+    state = joint_state(0, 0.0)
+    node.arrive(STATE, state)
+    assert states.get_nowait().payload == state  # forwarded before arrive returned
+    assert decode(telemetry.get_nowait().payload, LinkTelemetry).fate == "delivered"
+    assert not node.wake.is_set()  # nothing queued: nothing for the loop to do
+    node.arrive(COMMAND, command(0, 0.0))
+    assert commands.get_nowait() is None and node.wake.is_set()  # queued: the loop must plan
+    node.wake.clear()
+    node.arrive(COMMAND, command(1, 0.01))
+    assert not node.wake.is_set()  # released after the first: the loop's plan holds
+    assert node.models[COMMAND].counters().queued == 2
+
+
+def test_arrivals_after_stop_are_not_taken_and_a_failure_reaches_the_loop():
+    node, bus = realtime_node()
+    node.arrive(STATE, joint_state(0, 0.0))
+    node.stop()
+    node.arrive(STATE, joint_state(1, 0.01))
+    assert node.models[STATE].counters().submitted == 1
+    node, bus = realtime_node()
+
+    def broken(key: str, payload: bytes) -> None:
+        raise OSError("the session is closed")
+
+    bus.publish = broken  # type: ignore[method-assign]
+    node.arrive(STATE, joint_state(0, 0.0))  # must not raise on Zenoh's thread
+    assert isinstance(node.failure, OSError) and node.wake.is_set()
+    with pytest.raises(OSError, match="session is closed"):
+        run_realtime(node, bus.queryable(KEYS.link_control))
+
+
+def test_concurrent_arrivals_and_releases_account_for_every_message():
+    """Two receiving threads (states, commands) and the loop releasing delayed commands at once:
+    every message is submitted once, each path forwards in order, none is lost or doubled."""
+    node, bus = realtime_node(delay_s=0.002)
+    out = bus.subscribe([KEYS.state, KEYS.command])
+    n = 300
+
+    def send(channel: str, make) -> None:
+        for k in range(n):
+            node.arrive(channel, make(k, k * 1e-4))
+
+    loop = threading.Thread(
+        target=run_realtime, args=(node, bus.queryable(KEYS.link_control)), daemon=True
+    )
+    loop.start()
+    senders = [
+        threading.Thread(target=send, args=(STATE, joint_state)),
+        threading.Thread(target=send, args=(COMMAND, command)),
+    ]
+    for t in senders:
+        t.start()
+    for t in senders:
+        t.join()
+    wait_until(lambda: node.models[COMMAND].counters().queued == 0, 10.0, what="the releases")
+    node.stop()
+    loop.join(timeout=5.0)
+    assert not loop.is_alive()  # stop() ends the loop too
+    seqs: dict[str, list[int]] = {KEYS.state: [], KEYS.command: []}
+    while (sample := out.get_nowait()) is not None:
+        seqs[sample.key].append(decode(sample.payload).seq)
+    assert seqs[KEYS.state] == list(range(n)) and seqs[KEYS.command] == list(range(n))
+    for channel in (STATE, COMMAND):
+        c = node.models[channel].counters()
+        assert c.submitted == c.delivered == n and node.stats[channel].delivered == n
 
 
 # -- the command line ------------------------------------------------------------------------------

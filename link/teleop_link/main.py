@@ -17,7 +17,7 @@ from dataclasses import replace
 
 from teleop.clock import ClockMode, WallClock
 from teleop.errors import DecodeError
-from teleop.loop.link import COMMAND, LinkNode, run_lockstep, run_realtime
+from teleop.loop.link import COMMAND, STATE, LinkNode, run_lockstep, run_realtime
 from teleop.messages import Keys, LinkControl
 from teleop.settings.flags import add_flags, build
 from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
@@ -153,19 +153,30 @@ def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> 
         (keys.command_lockstep, keys.state_lockstep) if lockstep else (keys.command, keys.state)
     ):
         transport.publisher(key)  # declared before the token: the peers see them at once
-    inbox = transport.subscribe([keys.command_raw, keys.state_raw])
     queries = transport.queryable(keys.link_control)
+    if lockstep:
+        inbox = transport.subscribe([keys.command_raw, keys.state_raw])
+
+        def loop() -> None:
+            run_lockstep(node, inbox, queries)
+    else:  # each arrival is taken on Zenoh's receiving thread (teleop.loop.link)
+        channel = {keys.command_raw: COMMAND, keys.state_raw: STATE}
+        transport.listen(list(channel), lambda key, payload: node.arrive(channel[key], payload))
+
+        def loop() -> None:
+            run_realtime(node, queries)
+
     transport.announce(keys.link_alive)
     if started:
         print(started, file=sys.stderr, flush=True)
     # SIGINT/SIGTERM are the normal way to stop a link.
-    loop = run_lockstep if lockstep else run_realtime
     error: BaseException | None
     try:
-        _, error = run_to_stop(lambda: loop(node, inbox, queries))
+        _, error = run_to_stop(loop)
     except Exception as exc:  # not ours (a network error, a bug): still report, then fail
         print(f"teleop link: {type(exc).__name__}: {zenoh_error_line(str(exc))}", file=sys.stderr)
         error = exc
+    node.stop()  # arrivals from now on are not taken: the report's counts stay put
     report = node.report()
     cmd = report["channels"][COMMAND]
     print(

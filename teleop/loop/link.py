@@ -5,11 +5,15 @@ decodes payloads only to read their ``seq`` (and, in lockstep, their time), forw
 bytes, publishes one LinkTelemetry per message and one ``link/changes`` record per settings
 change, and answers ``link/control``. Its transport and clock are arguments.
 
-**Realtime** (:func:`run_realtime`): every payload is submitted at its receive time on the
-link's clock and published at its release time. The loop sleeps until the next release or the
-next input; the last :data:`SPIN_S` before a release is spent polling the clock, because a
-timed wait oversleeps by about 0.25 ms on Linux. ``realized_delay_s`` is publish time minus
-receive time on that clock; ``chosen_delay_s`` is the model's.
+**Realtime**: every payload is submitted at its receive time on the link's clock, on the
+transport's receiving thread (:meth:`LinkNode.arrive`), and published at its release time. A
+message due at once (a path with no delay: the state path by default) goes out from that
+thread, without waiting for the loop to wake up. The loop (:func:`run_realtime`) publishes the
+delayed ones: it sleeps until the next release (or until an arrival moves it earlier), and spends
+the last :data:`SPIN_S` before it polling the clock, because a timed wait oversleeps by about
+0.25 ms on Linux. One lock makes each arrival, release and control request atomic.
+``realized_delay_s`` is publish time minus receive time on that clock; ``chosen_delay_s`` is the
+model's.
 
 **Lockstep** (:mod:`teleop.loop.lockstep`, steps 2 and 4): a state is submitted at its ``t_s``
 and answered by one StateBatch; a command is submitted at its ``t_s`` and answered by one
@@ -27,6 +31,7 @@ queued messages keep their release times; relative ramps start at that instant.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from array import array
 from dataclasses import dataclass, field
@@ -162,7 +167,10 @@ class ControlRejectedError(TeleopError):
 
 
 class LinkNode:
-    """The link's bookkeeping around its two models; single-threaded.
+    """The link's bookkeeping around its two models.
+
+    In realtime, arrivals come on the transport's threads (:meth:`arrive`) while the loop
+    releases: both hold :attr:`lock` while they touch the node. In lockstep one thread does all.
 
     Args:
         config: How the loop runs.
@@ -191,6 +199,10 @@ class LinkNode:
         self._operator_started = False  # lockstep: a state has reached the operator
         self._awaiting: tuple[int, float] | None = None  # lockstep: (tick, t_k) of the command
         self.no_command_ticks = 0  # lockstep: ticks the operator answered with a NoCommand
+        self.lock = threading.Lock()  # realtime: arrivals (transport threads) and the loop
+        self.wake = threading.Event()  # realtime: set when an arrival moves the next release
+        self.stopped = False  # realtime: arrivals after stop() are not taken
+        self.failure: BaseException | None = None  # realtime: what an arrival raised
 
     # -- realtime --------------------------------------------------------------------------------
 
@@ -198,6 +210,33 @@ class LinkNode:
         """Submit a payload received at ``t_s`` [s]; drops are reported at once."""
         seq = self._seq_of(channel, payload)
         self._submit(channel, payload, t_s, -1 if seq is None else seq)
+
+    def arrive(self, channel: str, payload: bytes) -> None:
+        """Realtime, on a receiving thread: submit ``payload`` now, publish at once whatever is
+        due (a message of a path with no delay), and set :attr:`wake` if the next release moved
+        earlier than the one the loop waits for. Nothing is taken once :meth:`stop` has run;
+        an exception is kept in :attr:`failure` for the loop to raise, never lost in a thread.
+        """
+        try:
+            with self.lock:
+                if self.stopped:
+                    return
+                before = self.next_release_s()
+                self.receive(channel, payload, self.clock.now_s())  # stamped in order, locked
+                nxt = self.next_release_s()
+                if nxt is not None and nxt <= self.clock.now_s():
+                    self.release_due()
+                    nxt = self.next_release_s()
+            if nxt is not None and (before is None or nxt < before):
+                self.wake.set()
+        except Exception as exc:  # noqa: BLE001 - handed to the loop, which raises it
+            self.failure = self.failure or exc
+            self.wake.set()
+
+    def stop(self) -> None:
+        """Realtime: take no more arrivals (then the counters stay put for the report)."""
+        with self.lock:
+            self.stopped = True
 
     def next_release_s(self) -> float | None:
         """The earliest scheduled release over both paths [s], or None."""
@@ -473,31 +512,36 @@ def wait_until(clock: Clock, t_s: float) -> None:
             time.sleep(0)
 
 
-def run_realtime(node: LinkNode, inbox: Inbox, queries: Queries) -> None:
-    """Submit inputs as they come, publish releases on time; until interrupted.
+def run_realtime(node: LinkNode, queries: Queries) -> None:
+    """Publish the delayed releases on time and answer control requests, until interrupted
+    (or :meth:`LinkNode.stop`).
 
-    A release due within :data:`SPIN_S` goes out before an input that arrived meanwhile is
-    handled: the input's receive time is already stamped, the release's is not yet.
+    The arrivals come through :meth:`LinkNode.arrive` on the transport's threads; the loop
+    sleeps until the next release is :data:`SPIN_S` away (or an arrival wakes it), polls the
+    clock for the rest, and publishes.
+
+    Raises:
+        BaseException: what an arrival raised (:attr:`LinkNode.failure`).
     """
     clock = node.clock
-    while True:
-        nxt = node.next_release_s()
+    while not node.stopped:
+        node.wake.clear()
+        with node.lock:
+            nxt = node.next_release_s()
         wait_s = IDLE_WAIT_S if nxt is None else min(IDLE_WAIT_S, nxt - clock.now_s() - SPIN_S)
-        sample = inbox.get(wait_s) if wait_s > 0 else inbox.get_nowait()
-        with shielded():  # a sample taken is counted and queued before a stop takes effect
-            _release_if_due(node)
-            if sample is not None:
-                channel = COMMAND if sample.key == node.keys.command_raw else STATE
-                node.receive(channel, sample.payload, sample.t_recv_s)
-                _release_if_due(node)
-            node.serve(queries)
-
-
-def _release_if_due(node: LinkNode) -> None:
-    nxt = node.next_release_s()
-    if nxt is not None and nxt - node.clock.now_s() <= SPIN_S:
-        wait_until(node.clock, nxt)
-        node.release_due()
+        if wait_s > 0:
+            node.wake.wait(wait_s)
+        if node.failure is not None:
+            raise node.failure
+        with shielded():  # a release published is counted before a stop takes effect
+            with node.lock:
+                nxt = node.next_release_s()
+            if nxt is not None and nxt - clock.now_s() <= SPIN_S:
+                wait_until(clock, nxt)  # not holding the lock: arrivals go on meanwhile
+                with node.lock:
+                    node.release_due()
+            with node.lock:
+                node.serve(queries)
 
 
 def run_lockstep(node: LinkNode, inbox: Inbox, queries: Queries) -> None:

@@ -24,7 +24,7 @@ import queue
 import re
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -653,6 +653,18 @@ class ZenohTransport:
 
             inbox.subscribers.append(self.session.declare_subscriber(key, on))
         return inbox
+
+    def listen(self, keys: Sequence[str], handler: Callable[[str, bytes], None]) -> None:
+        """Call ``handler(key, payload)`` on Zenoh's receiving thread for each sample of
+        ``keys``, for work that must not wait for a loop to wake up (the link's unimpaired
+        path). The handler does its own locking and must not raise; undeclared with the
+        session."""
+        for key in keys:
+
+            def on(sample: zenoh.Sample, key: str = key) -> None:
+                handler(key, sample.payload.to_bytes())
+
+            self._keep.append(self.session.declare_subscriber(key, on))
 
     def queryable(self, key: str) -> ZenohQueries:
         """A FIFO channel of requests on ``key``, drained by the loop."""
