@@ -9,8 +9,10 @@ the demo):
 * ticks run of those the scenario has, tick compute time p50 / p99 / max, missed deadlines, the
   ticks on which D̂ froze because the loop was not keeping its period;
 * the CPU each process used while the operator ran, as a share of one core;
-* the loop's added delay: D̂ at the end − the link's realized mean delay, and the part measured:
-  the state's age as a tick starts (plant → link → operator, the wait for the tick); the rest is
+* the loop's added delay: D̂ at the end − the link's realized mean delay, and the parts
+  measured: the plant's send delay (a state's sampled instant → its put: the physics left to
+  integrate, encoding, the put) and the state's age as a tick starts (its put → plant → link →
+  operator, the wait for the tick); the rest is
   what no process measures: the command's two trips (operator → link, link → the plant's
   receiving thread). The link's release error (how late its spin-wait releases) is printed
   beside them but is not a part: the realized delay already holds it. (A command acts from the
@@ -79,10 +81,11 @@ def report(rate: float, m: dict) -> None:
     age = op.get("state_age_p50_ms")
     age_s = None if age is None else age / 1e3
     release = link["channels"]["command"]["release_error_s"]["median"]
-    rest = None if None in (added, age_s) else added - age_s
-    print(f"added delay D̂ − realized {ms(added)} ms = state age p50 {ms(age_s)} + rest (the "
-          f"command's two trips) {ms(rest)}; link release error p50 {ms(release)} (in the "
-          f"realized delay) "
+    send_s = m["plant"].get("state_send_delay_s", {}).get("median")
+    rest = None if None in (added, age_s, send_s) else added - age_s - send_s
+    print(f"added delay D̂ − realized {ms(added)} ms = plant send delay p50 {ms(send_s)} + state "
+          f"age p50 {ms(age_s)} + rest (the command's two trips) {ms(rest)}; link release error "
+          f"p50 {ms(release)} (in the realized delay) "
           f"(D̂ {d_hat:.4f} s, realized {realized:.5f} s; settle "
           f"{m['delay_settle_time_s']} s; hold {m.get('hold_share', 0):.1%})")  # fmt: skip
 

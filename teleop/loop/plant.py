@@ -10,16 +10,19 @@ reads no clock of its own: its transport and clock are arguments. Two drivers ru
   (:func:`teleop.loop.lockstep.drive`) and ``teleop plant --clock lockstep`` both call exactly
   this;
 * realtime (:func:`run_realtime`): the loop blocks until a command arrives or a state or status
-  is due, then integrates the physics up to the present and delivers the command at that instant
-  (plant time = clock time), so each command acts from when it arrives. Its lag is measured
-  under load too: each time a state or status was due, how long after its due time the loop got
-  it out, after the commands, physics and queries of that pass (``max_lag_s``; passes later
-  than 1 ms are ``physics_overruns``).
+  is due, then integrates the physics up to the present and delivers each command at the instant
+  its transport received it (plant time = clock time), so each command acts from when it
+  arrives. Its lag is measured under load too: each time a state or status was due, how long
+  after its due time the loop got it out, after the commands, physics and queries of that pass
+  (``max_lag_s``; passes later than 1 ms are ``physics_overruns``); and how long each state
+  took from its sampled instant to its ``put`` (``state_send_delay_s``: the physics left to
+  integrate, the encoding and the put; a part of the loop's delay no other process sees).
 """
 
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -41,6 +44,7 @@ from teleop.messages import (
 from teleop.robot.arm import NQ
 from teleop.settings.flags import flag
 from teleop.sim.plant import Arrival, Plant
+from teleop.stats import summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
 
@@ -48,6 +52,8 @@ from teleop.transport.signals import shielded
 TIME_TOL_S = 1e-9
 #: Most commands taken from the inbox per physics step (the rest wait for the next step).
 MAX_DRAIN = 256
+#: Realtime: most per-state send delays kept for the report (~3 h at 100 Hz).
+MAX_SAMPLES = 1 << 20
 #: Capacity of the command inbox.
 INBOX_CAPACITY = 1024
 #: Longest single wait of a lockstep loop before it serves queries again, in [s].
@@ -57,6 +63,10 @@ MAX_REASON = 256
 #: Realtime: a due state or status sent later than this after its due time counts as an overrun
 #: (woken late, or busy with commands, physics or queries), in [s].
 OVERRUN_S = 1e-3
+#: Realtime: the loop also wakes this long before each due state or status and integrates up to
+#: then, so that when it is due only the last physics step or so is left to compute before it
+#: goes out, in [s]: the state's true age (sampled, then published) shrinks by the rest.
+CATCH_UP_S = 1e-3
 
 
 #: Fastest physics grid a plant runs, in [Hz]: a 10-µs step, 100 times the default's; beyond
@@ -212,6 +222,7 @@ class PlantNode:
         self.published_mode: str | None = None
         self.physics_overruns = 0
         self.max_lag_s = 0.0
+        self.state_send_delay_s = array("d")  # realtime: sampled instant -> put, per state
         self.batches_other_seq = 0
         self.batches_invalid = 0
         self.queries = 0
@@ -387,6 +398,11 @@ class PlantNode:
             self.note_commands()
         return out
 
+    def note_sent(self, delay_s: float) -> None:
+        """Realtime: a state went out ``delay_s`` after its sampled instant, in [s]."""
+        if len(self.state_send_delay_s) < MAX_SAMPLES:
+            self.state_send_delay_s.append(delay_s)
+
     def note_lag(self, lag_s: float) -> None:
         """Realtime: a due state or status went out ``lag_s`` after its due time, in [s]."""
         self.max_lag_s = max(self.max_lag_s, lag_s)
@@ -466,6 +482,7 @@ class PlantNode:
             states_by_mode=dict(self.states_by_mode),
             physics_overruns=self.physics_overruns,
             max_lag_s=float(self.max_lag_s),
+            state_send_delay_s=summary(self.state_send_delay_s),
             states_published=self.state_seq,
             statuses_published=self.status_seq,
             queries=self.queries,
@@ -483,7 +500,9 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
 
     Event-driven: the loop blocks until the next command arrives or the next state or status is
     due, then integrates the physics (on its fixed grid) up to the present and delivers the
-    command at that instant. The clock's t = 0 is plant time 0: start it just before calling.
+    command at its arrival instant. It also wakes :data:`CATCH_UP_S` before each due state or
+    status to integrate up to then. The clock's t = 0 is plant time 0: start it just before
+    calling.
     """
     plant, clock, cfg = node.plant, node.clock, node.config
     models = node.transport.queryable(node.keys.plant_model)
@@ -494,15 +513,17 @@ def run_realtime(node: PlantNode, inbox: Inbox, queries: Queries) -> None:
     node.publish_state(plant.t_s)
     while plant.t_s < end - TIME_TOL_S and not node.done:
         due = min(states.next_s, node.statuses.next_s, end)
-        first = inbox.get(max(due - clock.now_s(), 0.0))
+        catch_up = due - CATCH_UP_S
+        wake = catch_up if plant.t_s < catch_up - TIME_TOL_S else due
+        first = inbox.get(max(wake - clock.now_s(), 0.0))
         with shielded():  # every command taken meets the gate before a stop takes effect
             now = min(clock.now_s(), end)
             plant.run_until(now, node.arrivals(inbox, first, now))
             node.serve(queries)
             node.serve_model(models)
             node.publish_status_if_mode_changed()
-            if states.due(plant.t_s):
-                node.publish_state(plant.t_s)
+            if states.due(plant.t_s) and node.publish_state(plant.t_s):
+                node.note_sent(clock.now_s() - plant.t_s)
             if node.statuses.due(plant.t_s):
                 node.publish_status()
             if now >= due - TIME_TOL_S:  # something was due: how late, after all this work?
