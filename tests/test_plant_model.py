@@ -32,6 +32,7 @@ from teleop.clock import SimClock
 from teleop.demo.plan import compose_settings, plan
 from teleop.errors import ConfigError, DecodeError
 from teleop.loop.plant import (
+    CATCH_UP_S,
     LockstepTimeoutError,
     PlantLoopConfig,
     PlantNode,
@@ -40,6 +41,7 @@ from teleop.loop.plant import (
 )
 from teleop.messages import (
     MAX_URDF_BYTES,
+    JointState,
     Keys,
     PlantControl,
     PlantModel,
@@ -382,3 +384,43 @@ def test_a_command_arrives_when_it_was_received_not_when_the_loop_took_it(arm):
     assert [a.payload for a in arrivals] == [s.payload for s in samples]  # queue order kept
     assert [a.t_s for a in arrivals] == [0.0123, 0.0123, 0.0150, 0.0150, 0.020]
     assert len(inbox) == 0 and node.arrivals(MemoryInbox(), None, 0.020) == []
+
+
+class SleepingInbox(MemoryInbox):
+    """No command ever comes: each wait sleeps its whole timeout on the clock, plus an
+    oversleep, as a timed wait does on a real machine."""
+
+    def __init__(self, clock: SimClock, oversleep_s: float) -> None:
+        super().__init__()
+        self.clock, self.oversleep_s = clock, oversleep_s
+
+    def get(self, timeout_s: float | None = None) -> Sample | None:
+        self.clock.advance_to(self.clock.t_s + (timeout_s or 0.0) + self.oversleep_s)
+        return None
+
+
+def test_the_realtime_plant_catches_up_before_a_state_is_due(arm):
+    """Between commands the loop integrates up to CATCH_UP_S before each due state, so a state
+    goes out after at most that (plus one oversleep) of physics, not a whole period of it."""
+    oversleep = 2e-4
+    node = node_for(arm, duration_s=0.2, rate_hz=100.0)
+    clock = node.clock
+    spans: list[tuple[float, float]] = []
+    run_until = node.plant.run_until
+
+    def recorded(t1_s: float, arrivals=()) -> None:
+        spans.append((node.plant.t_s, t1_s))
+        run_until(t1_s, arrivals)
+
+    node.plant.run_until = recorded  # type: ignore[method-assign]
+    states = node.transport.subscribe([KEYS.state_raw])
+    run_realtime(
+        node, SleepingInbox(clock, oversleep), node.transport.queryable(KEYS.plant_control)
+    )
+    sampled = []
+    while (sample := states.get_nowait()) is not None:
+        sampled.append(decode(sample.payload, JointState).t_s)
+    assert len(sampled) >= 20
+    for t in sampled[1:]:  # the first is published before the loop starts
+        start = next(a for a, b in spans if b == t)
+        assert t - start <= CATCH_UP_S + oversleep + 1e-9, (t, start)
