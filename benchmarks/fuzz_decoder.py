@@ -85,6 +85,7 @@ from teleop.messages import (
     FATES,
     LINK_OPS,
     MAX_PAYLOAD_BYTES,
+    MAX_TELEMETRY_RECORDS,
     MAX_URDF_BYTES,
     MESSAGE_TYPES,
     MODES,
@@ -95,6 +96,7 @@ from teleop.messages import (
     JointState,
     LinkControl,
     LinkTelemetry,
+    LinkTelemetryBatch,
     Message,
     NoCommand,
     PlantControl,
@@ -271,7 +273,7 @@ _FLOAT = frozenset(
 _ENUM = frozenset({"mode", "channel", "fate", "op"})
 _OTHER = {"hold_reason": "text", "urdf": "str", "joints": "str", "gravity_compensation": "bool",
           "settings": "settings", "release_s": "times", "commands": "payloads",
-          "states": "payloads"}  # fmt: skip
+          "states": "payloads", "records": "payloads"}  # fmt: skip
 
 
 def field_kind(cls: type[Message], name: str) -> str:
@@ -376,6 +378,7 @@ class _Pools:
     def __init__(self, rng: np.random.Generator) -> None:
         self.commands = [encode(random_message(rng, TorqueCommand)) for _ in range(32)]
         self.states = [encode(random_message(rng, JointState)) for _ in range(32)]
+        self.records = [encode(random_message(rng, LinkTelemetry)) for _ in range(32)]
 
 
 def random_message(
@@ -453,6 +456,9 @@ def random_message(
     if cls is StateBatch:
         n = int(rng.integers(64, 800)) if big else int(rng.integers(0, 9))
         return StateBatch(**head, states=[_pick(rng, pools.states) for _ in range(n)])
+    if cls is LinkTelemetryBatch:
+        n = MAX_TELEMETRY_RECORDS if big else int(rng.integers(1, 9))
+        return LinkTelemetryBatch(**head, records=[_pick(rng, pools.records) for _ in range(n)])
     raise KeyError(cls)
 
 
@@ -626,11 +632,12 @@ class _Source:
 
     def _arrays(self) -> Case:
         rng = self.rng
-        cls = _pick(rng, (CommandBatch, StateBatch, LinkControl)) if rng.random() < 0.7 else None
+        batches = (CommandBatch, StateBatch, LinkTelemetryBatch, LinkControl)
+        cls = _pick(rng, batches) if rng.random() < 0.7 else None
         msg = self.message(cls)
         cls = type(msg)
         pairs = _pairs(msg)
-        containers = [x for x in ("release_s", "commands", "states") if hasattr(msg, x)]
+        containers = [x for x in ("release_s", "commands", "states", "records") if hasattr(msg, x)]
         op = int(rng.integers(7))
         if containers and op < 3:
             name = _pick(rng, containers)
@@ -646,7 +653,7 @@ class _Source:
                 pairs[i][1] = array_header(n, 32 if n > 65535 else 16) + body
                 return Case("arrays", _join(pairs), cls, refuse=True)
             # MAX_BATCH + 1 items, or release_s and commands of different lengths
-            if rng.random() < 0.5 or cls is StateBatch:
+            if rng.random() < 0.5 or cls in (StateBatch, LinkTelemetryBatch):
                 filler = _p(items[0]) if items else _p(b"") if name != "release_s" else _p(0.0)
                 pairs[i][1] = array_header(MAX_BATCH + 1) + filler * (MAX_BATCH + 1)
             else:
@@ -754,7 +761,8 @@ class _Source:
             key = _pick(rng, ("tau", "seq", "deep"))
             head = _p("v") + _p(2) + _p("type") + _p(TorqueCommand.TYPE) + _p(key)
             return Case("deep", map_header(3) + head + nest, TorqueCommand, refuse=True)
-        cls = _pick(rng, (LinkControl, CommandBatch, StateBatch)) if where < 4 else None
+        deep = (LinkControl, CommandBatch, StateBatch, LinkTelemetryBatch)
+        cls = _pick(rng, deep) if where < 4 else None
         msg = self.message(cls)
         cls = type(msg)
         pairs = _pairs(msg)
@@ -764,8 +772,8 @@ class _Source:
         elif cls is LinkControl:  # a settings value
             pairs[_index(pairs, "settings")][1] = map_header(1) + _p("k") + nest
         else:  # a container field's item
-            name = "release_s" if cls is CommandBatch and rng.random() < 0.5 else (
-                "commands" if cls is CommandBatch else "states")  # fmt: skip
+            name = "release_s" if cls is CommandBatch and rng.random() < 0.5 else {
+                CommandBatch: "commands", StateBatch: "states"}.get(cls, "records")  # fmt: skip
             pairs[_index(pairs, name)][1] = array_header(1) + nest
         return Case("deep", _join(pairs), cls, refuse=True)
 
@@ -1004,13 +1012,15 @@ def _batch(src: _Source, cls: type[Message], n: int) -> Case:
         return Case("long", encode(msg), cls, msg)
     msg = random_message(src.rng, cls, pools=src.pools)
     pairs = _pairs(msg)
-    pool = src.pools.commands if cls is CommandBatch else src.pools.states
+    name, pool = {
+        CommandBatch: ("commands", src.pools.commands),
+        StateBatch: ("states", src.pools.states),
+        LinkTelemetryBatch: ("records", src.pools.records),
+    }[cls]
     items = array_header(n) + b"".join(bin_raw(_pick(src.rng, pool)) for _ in range(n))
     if cls is CommandBatch:
         pairs[_index(pairs, "release_s")][1] = array_header(n) + _p(msg.t_s) * n
-        pairs[_index(pairs, "commands")][1] = items
-    else:
-        pairs[_index(pairs, "states")][1] = items
+    pairs[_index(pairs, name)][1] = items
     return Case("long", _join(pairs), cls, refuse=True)
 
 
@@ -1085,6 +1095,7 @@ _LONG_KINDS: dict[str, tuple[float, Callable[[_Source], Case]]] = {
     "1024 commands": (1, lambda s: _batch(s, CommandBatch, MAX_BATCH)),
     "1025 commands": (2, lambda s: _batch(s, CommandBatch, MAX_BATCH + 1)),
     "1025 states": (1, lambda s: _batch(s, StateBatch, MAX_BATCH + 1)),
+    "65 records": (1, lambda s: _batch(s, LinkTelemetryBatch, MAX_TELEMETRY_RECORDS + 1)),
     "MAX_BYTES + 1": (4, _over_cap),
     "262144 bytes": (0.5, lambda s: _payload_cap(s, 0)),
     "262145 bytes": (0.5, lambda s: _payload_cap(s, 1)),

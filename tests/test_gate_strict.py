@@ -27,12 +27,14 @@ from teleop.loop.plant import OVERRUN_S, PlantLoopConfig, PlantNode, run_realtim
 from teleop.messages import (
     ENCODING,
     MAX_PAYLOAD_BYTES,
+    MAX_TELEMETRY_RECORDS,
     MESSAGE_TYPES,
     ControllerTelemetry,
     JointState,
     Keys,
     LinkControl,
     LinkTelemetry,
+    LinkTelemetryBatch,
     NoCommand,
     PlantControl,
     PlantStatus,
@@ -365,6 +367,9 @@ def _largest(cls: type) -> object:
         counts = dict.fromkeys(PlantStatus.COUNTERS, big)
         return cls(**head, mode="STOPPED", hold_reason="\U0001f600" * 256, **counts,
                    last_applied_seq=big)  # fmt: skip
+    if cls is LinkTelemetryBatch:
+        record = b"\xff" * LinkTelemetry.MAX_BYTES
+        return cls(**head, records=[record] * MAX_TELEMETRY_RECORDS)
     raise AssertionError(cls)
 
 
@@ -373,7 +378,7 @@ CAPPED = [cls for cls in MESSAGE_TYPES if cls.MAX_BYTES < MAX_PAYLOAD_BYTES]
 
 def test_the_capped_types_are_the_fixed_size_ones():
     fixed = {"torque_command", "no_command", "joint_state", "controller_telemetry",
-             "link_telemetry", "plant_control", "plant_status"}  # fmt: skip
+             "link_telemetry", "plant_control", "plant_status", "link_telemetry_batch"}  # fmt: skip
     assert {c.TYPE for c in CAPPED} == fixed
 
 

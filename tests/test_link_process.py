@@ -30,6 +30,7 @@ from teleop.link import LinkModel
 from teleop.loop.link import (
     COMMAND,
     STATE,
+    TELEMETRY_BATCH,
     ControlRejectedError,
     LinkLoopConfig,
     LinkNode,
@@ -41,6 +42,7 @@ from teleop.messages import (
     Keys,
     LinkControl,
     LinkTelemetry,
+    LinkTelemetryBatch,
     StateBatch,
     TorqueCommand,
     decode,
@@ -70,6 +72,13 @@ def joint_state(seq: int, t_s: float) -> bytes:
             last_cmd_seq=-1,
         )
     )  # fmt: skip
+
+
+def records(payloads) -> list[LinkTelemetry]:
+    """The LinkTelemetry records of these LinkTelemetryBatch payloads, in order."""
+    return [
+        decode(r, LinkTelemetry) for p in payloads for r in decode(p, LinkTelemetryBatch).records
+    ]
 
 
 def link_control(op: str, settings: dict) -> bytes:
@@ -134,7 +143,8 @@ def test_node_lockstep_batches_equal_the_model_and_control_round_trips():
         assert batch.release_s == tuple(d.release_s for d in expected)
         assert batch.commands == tuple(d.payload for d in expected)
     assert b.drain(b.forwarded) == []  # nothing on the realtime keys in lockstep
-    telemetry = [decode(p, expected=LinkTelemetry) for p in b.drain(b.telemetry)]
+    b.node.stop()  # publishes the records still held
+    telemetry = records(b.drain(b.telemetry))
     assert any(t.fate == "dropped" and t.realized_delay_s is None for t in telemetry)
     assert sum(t.channel == STATE and t.fate == "delivered" for t in telemetry) == 100
 
@@ -175,7 +185,8 @@ def test_node_lockstep_impairs_the_state_path():
         b.send(KEYS.command_raw, command(k, t_k, state_seq=k - 5), t_k)
         (raw,) = b.drain(b.command)
         assert decode(raw, expected=CommandBatch).seq == k
-    telemetry = [decode(p, expected=LinkTelemetry) for p in b.drain(b.telemetry)]
+    b.node.stop()  # publishes the records still held
+    telemetry = records(b.drain(b.telemetry))
     delivered = [t for t in telemetry if t.channel == STATE and t.fate == "delivered"]
     assert [t.msg_seq for t in delivered] == list(range(25))
     assert all(t.realized_delay_s == pytest.approx(0.05, abs=1e-12) for t in delivered)
@@ -230,14 +241,42 @@ def test_an_unimpaired_path_forwards_on_the_receiving_thread_itself():
     state = joint_state(0, 0.0)
     node.arrive(STATE, state)
     assert states.get_nowait().payload == state  # forwarded before arrive returned
-    assert decode(telemetry.get_nowait().payload, LinkTelemetry).fate == "delivered"
-    assert not node.wake.is_set()  # nothing queued: nothing for the loop to do
+    assert telemetry.get_nowait() is None  # its record waits for its batch ...
+    assert node.wake.is_set()  # ... which the loop is told to flush in time
+    node.wake.clear()
     node.arrive(COMMAND, command(0, 0.0))
     assert commands.get_nowait() is None and node.wake.is_set()  # queued: the loop must plan
     node.wake.clear()
     node.arrive(COMMAND, command(1, 0.01))
     assert not node.wake.is_set()  # released after the first: the loop's plan holds
     assert node.models[COMMAND].counters().queued == 2
+    node.stop()  # the record held goes out
+    (record,) = records([telemetry.get_nowait().payload])
+    assert (record.channel, record.msg_seq, record.fate) == (STATE, 0, "delivered")
+
+
+def test_telemetry_records_go_out_in_batches_by_count_and_by_age():
+    """One LinkTelemetryBatch per TELEMETRY_BATCH records, or once the oldest has waited
+    TELEMETRY_MAX_AGE_S; every record exactly once, in order, and the batches counted."""
+    clock = SimClock()
+    bus = MemoryBus(clock)
+    node = LinkNode(LinkLoopConfig(), KEYS, bus, clock)
+    out = bus.subscribe([KEYS.link_telemetry])
+    n = TELEMETRY_BATCH + 5
+    for k in range(n):
+        node.arrive(STATE, joint_state(k, clock.t_s))
+    (first,) = [decode(p.payload, LinkTelemetryBatch) for p in iter(out.get_nowait, None)]
+    assert first.seq == 0 and len(first.records) == TELEMETRY_BATCH  # by count, at once
+    clock.advance_to(node.telemetry_due_s() - 1e-6)
+    node.flush_telemetry()
+    assert out.get_nowait() is None  # not old enough yet
+    clock.advance_to(node.telemetry_due_s())
+    node.flush_telemetry()
+    second = decode(out.get_nowait().payload, LinkTelemetryBatch)
+    assert second.seq == 1 and node.telemetry_due_s() == math.inf  # by age; nothing held
+    got = records([encode(first), encode(second)])
+    assert [t.msg_seq for t in got] == list(range(n))
+    assert [t.seq for t in got] == list(range(n))  # the records' own count, unbroken
 
 
 def test_arrivals_after_stop_are_not_taken_and_a_failure_reaches_the_loop():
@@ -370,7 +409,7 @@ class Client:
         )
         s.declare_subscriber(
             KEYS.link_telemetry,
-            lambda x: self.telemetry.append(decode(x.payload.to_bytes(), LinkTelemetry)),
+            lambda x: self.telemetry.extend(records([x.payload.to_bytes()])),
         )
         s.declare_subscriber(
             KEYS.link_changes,

@@ -90,6 +90,9 @@ def sample(cls: type[Message], seed: int = 0) -> Message:
     if cls is StateBatch:
         state = encode(sample(JointState, seed))
         return StateBatch(**head, states=[state, b"\x00garbage"])
+    if cls is tm.LinkTelemetryBatch:
+        record = encode(sample(LinkTelemetry, seed))
+        return tm.LinkTelemetryBatch(**head, records=[record, b"\x00garbage"])
     raise AssertionError(cls)
 
 

@@ -37,6 +37,7 @@ from teleop.messages import (
     Keys,
     LinkControl,
     LinkTelemetry,
+    LinkTelemetryBatch,
     PlantStatus,
     TorqueCommand,
     encode,
@@ -712,3 +713,38 @@ def test_sink_counts_messages_it_never_saw_from_seq_gaps():
                              last_applied_seq=-1, **counters)  # fmt: skip
         sink.on_sample(keys.plant_status, encode(status))
     assert sink.missed == {"status/plant": 5}
+
+
+def test_a_telemetry_batch_logs_what_its_records_log_one_by_one(tmp_path):
+    """The link's LinkTelemetryBatch: each record is logged as if it had come alone; a bad
+    record is counted undecodable and the others still logged."""
+    keys = Keys()
+    records = [
+        LinkTelemetry(seq=k, t_s=0.9 + k * 0.01, wall_s=1.7e9 + k * 0.01, channel="command",
+                      msg_seq=k, fate="dropped" if k == 2 else "delivered", chosen_delay_s=0.9,
+                      realized_delay_s=None if k == 2 else 0.9 + k * 1e-5)
+        for k in range(5)
+    ]  # fmt: skip
+    paths_by = {}
+    for how in ("alone", "batched"):
+        path = tmp_path / f"{how}.rrd"
+        rec = open_stream("teleop-test", how, save_path=path)
+        sink = ViewerSink(rec, keys, TimeMapper("lockstep", 0.0), visual=None, arm_rate_hz=0.0)
+        if how == "alone":
+            for r in records:
+                sink.on_sample(keys.link_telemetry, encode(r))
+        else:
+            payloads = [encode(r) for r in records]
+            batch = LinkTelemetryBatch(seq=0, t_s=1.0, wall_s=1.7e9, records=payloads[:3]
+                                       + [b"\x00junk"] + payloads[3:])  # fmt: skip
+            sink.on_sample(keys.link_telemetry, encode(batch))
+            assert sink.undecodable == {"telemetry/link": 1}
+        sink.flush(1.7e9 + 1)
+        close_stream(rec)
+        paths_by[how] = path
+    for entity in (paths.LINK_DELIVERED, paths.LINK_DROPPED, paths.DELAY_TRUE,
+                   paths.LINK_REALIZED_DELAY_S):  # fmt: skip
+        t_a, v_a = scalar_series(paths_by["alone"], entity)
+        t_b, v_b = scalar_series(paths_by["batched"], entity)
+        assert len(t_a) > 0 and np.array_equal(t_a, t_b) and np.array_equal(v_a, v_b), entity
+    assert max(scalar_series(paths_by["batched"], paths.LINK_DELIVERED)[1]) == 4

@@ -2,8 +2,9 @@
 
 :class:`LinkNode` owns the command-path and the state-path :class:`~teleop.link.LinkModel`,
 decodes payloads only to read their ``seq`` (and, in lockstep, their time), forwards the exact
-bytes, publishes one LinkTelemetry per message and one ``link/changes`` record per settings
-change, and answers ``link/control``. Its transport and clock are arguments.
+bytes, makes one LinkTelemetry record per message (published in LinkTelemetryBatch messages:
+:meth:`LinkNode.flush_telemetry`), publishes one ``link/changes`` record per settings change,
+and answers ``link/control``. Its transport and clock are arguments.
 
 **Realtime**: every payload is submitted at its receive time on the link's clock, on the
 transport's receiving thread (:meth:`LinkNode.arrive`), and published at its release time. A
@@ -45,11 +46,13 @@ from teleop.link import LinkConfig, LinkModel
 from teleop.link.records import Delivery, Drop
 from teleop.loop.lockstep import LOCKSTEP_TIMEOUT_S, serve_lockstep
 from teleop.messages import (
+    MAX_TELEMETRY_RECORDS,
     CommandBatch,
     JointState,
     Keys,
     LinkControl,
     LinkTelemetry,
+    LinkTelemetryBatch,
     NoCommand,
     StateBatch,
     TorqueCommand,
@@ -74,6 +77,11 @@ YIELD_ABOVE_S = 1e-4
 """While polling, yield the GIL only when more than this is left [s]."""
 IDLE_WAIT_S = 0.05
 """Longest single wait [s] when nothing is queued: control requests are served this often."""
+TELEMETRY_BATCH = 32
+"""Records that make the link publish its telemetry batch at once."""
+TELEMETRY_MAX_AGE_S = 0.05
+"""Longest a record waits for its batch [s] on the link's clock (``now_s``; in-process lockstep:
+simulated time)."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +202,9 @@ class LinkNode:
         self.changes: list[dict[str, object]] = []
         self.sim_time_s = 0.0  # lockstep: the latest simulated time seen
         self._telemetry_seq = 0
+        self._batch_seq = 0
+        self._records: list[bytes] = []  # encoded LinkTelemetry records not yet published
+        self._records_since_s = 0.0  # clock time of the oldest of them
         self._change_seq = 0
         self._reply_seq = 0
         self._operator_started = False  # lockstep: a state has reached the operator
@@ -214,29 +225,57 @@ class LinkNode:
     def arrive(self, channel: str, payload: bytes) -> None:
         """Realtime, on a receiving thread: submit ``payload`` now, publish at once whatever is
         due (a message of a path with no delay), and set :attr:`wake` if the next release moved
-        earlier than the one the loop waits for. Nothing is taken once :meth:`stop` has run;
-        an exception is kept in :attr:`failure` for the loop to raise, never lost in a thread.
+        earlier than the one the loop waits for, or a new telemetry batch was started. Nothing
+        is taken once :meth:`stop` has run; an exception is kept in :attr:`failure` for the loop
+        to raise, never lost in a thread.
         """
         try:
             with self.lock:
                 if self.stopped:
                     return
-                before = self.next_release_s()
+                before, held = self.next_release_s(), bool(self._records)
                 self.receive(channel, payload, self.clock.now_s())  # stamped in order, locked
                 nxt = self.next_release_s()
                 if nxt is not None and nxt <= self.clock.now_s():
                     self.release_due()
                     nxt = self.next_release_s()
-            if nxt is not None and (before is None or nxt < before):
+                self.flush_telemetry()
+                new_batch = not held and bool(self._records)  # the loop must flush it in time
+            if new_batch or (nxt is not None and (before is None or nxt < before)):
                 self.wake.set()
         except Exception as exc:  # noqa: BLE001 - handed to the loop, which raises it
             self.failure = self.failure or exc
             self.wake.set()
 
     def stop(self) -> None:
-        """Realtime: take no more arrivals (then the counters stay put for the report)."""
+        """Take no more arrivals (realtime: the counters then stay put for the report) and
+        publish the telemetry records still held."""
         with self.lock:
             self.stopped = True
+            self.flush_telemetry(force=True)
+
+    def telemetry_due_s(self) -> float:
+        """When the records held must go out at the latest, on the clock [s] (inf: none held)."""
+        return self._records_since_s + TELEMETRY_MAX_AGE_S if self._records else math.inf
+
+    def flush_telemetry(self, force: bool = False) -> None:
+        """Publish the records held as one LinkTelemetryBatch if there are TELEMETRY_BATCH of
+        them, the oldest has waited TELEMETRY_MAX_AGE_S, or ``force``."""
+        if not self._records or not (
+            force
+            or len(self._records) >= TELEMETRY_BATCH
+            or self.clock.now_s() >= self.telemetry_due_s()
+        ):
+            return
+        batch = LinkTelemetryBatch(
+            seq=self._batch_seq,
+            t_s=max(0.0, self.now_s()),
+            wall_s=self.clock.wall_s(),
+            records=self._records,
+        )
+        self._records = []
+        self._batch_seq += 1
+        self.transport.publish(self.keys.link_telemetry, encode(batch))
 
     def next_release_s(self) -> float | None:
         """The earliest scheduled release over both paths [s], or None."""
@@ -275,6 +314,7 @@ class LinkNode:
             self._lockstep_state(sample.payload)
         elif sample.key == self.keys.command_raw:
             self._lockstep_command(sample.payload)
+        self.flush_telemetry()
 
     def _lockstep_state(self, payload: bytes) -> None:
         try:
@@ -384,7 +424,11 @@ class LinkNode:
             realized_delay_s=realized_s,
         )
         self._telemetry_seq += 1
-        self.transport.publish(self.keys.link_telemetry, encode(msg))
+        if not self._records:
+            self._records_since_s = self.clock.now_s()
+        self._records.append(encode(msg))
+        if len(self._records) >= MAX_TELEMETRY_RECORDS:
+            self.flush_telemetry(force=True)
 
     def truth(self, channel: str) -> dict[int, float]:
         """seq -> the base delay d(t_send) [s] the path gave each message (the ground truth)."""
@@ -528,7 +572,11 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
         node.wake.clear()
         with node.lock:
             nxt = node.next_release_s()
-        wait_s = IDLE_WAIT_S if nxt is None else min(IDLE_WAIT_S, nxt - clock.now_s() - SPIN_S)
+            flush_s = node.telemetry_due_s()
+        now = clock.now_s()
+        wait_s = min(IDLE_WAIT_S, flush_s - now)
+        if nxt is not None:
+            wait_s = min(wait_s, nxt - now - SPIN_S)
         if wait_s > 0:
             node.wake.wait(wait_s)
         if node.failure is not None:
@@ -542,6 +590,7 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
                     node.release_due()
             with node.lock:
                 node.serve(queries)
+                node.flush_telemetry()
 
 
 def run_lockstep(node: LinkNode, inbox: Inbox, queries: Queries) -> None:

@@ -55,7 +55,8 @@ _FIELDS = MappingProxyType({cls: tuple(x.name for x in fields(cls)) for cls in M
 _HEADER = ("v", "type")
 _KNOWN = frozenset(_HEADER).union(*_FIELDS.values())
 #: The fields whose value is a container, and which container.
-_CONTAINERS = {"settings": "map", "release_s": "array", "commands": "array", "states": "array"}
+_CONTAINERS = {"settings": "map", "release_s": "array", "commands": "array", "states": "array",
+               "records": "array"}  # fmt: skip
 _MAX_ITEMS = max(f.MAX_SETTING_ITEMS, MAX_BATCH)  # most array items in one field
 #: What a field refused for holding a container must be instead.
 _SHAPE = MappingProxyType(

@@ -508,12 +508,48 @@ class StateBatch(Message):
         _put(self, "states", tuple(self.states))
 
 
+#: Most records one LinkTelemetryBatch carries.
+MAX_TELEMETRY_RECORDS = 64
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class LinkTelemetryBatch(Message):
+    """The link's ``link_telemetry`` records of a short while, in the order it made them.
+
+    One sample for many records, so that neither the link nor its listeners pay a publication
+    and a wake-up per forwarded message. ``seq`` counts the batches; ``t_s`` and ``wall_s`` stamp
+    the batch when it is sent. The records are carried encoded, exactly as a ``link_telemetry``
+    message would be sent on its own: decode each with ``decode(record, LinkTelemetry)``.
+
+    Attributes:
+        records: The encoded LinkTelemetry records, 1 to :data:`MAX_TELEMETRY_RECORDS`, each
+            at most ``LinkTelemetry.MAX_BYTES`` bytes.
+    """
+
+    TYPE: ClassVar[str] = "link_telemetry_batch"
+    MAX_BYTES: ClassVar[int] = MAX_TELEMETRY_RECORDS * (LinkTelemetry.MAX_BYTES + 3) + 256
+
+    records: tuple[bytes, ...]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        n = MAX_TELEMETRY_RECORDS
+        if not isinstance(self.records, list | tuple) or not 1 <= len(self.records) <= n:
+            raise f.fail("records", self.records, f"must be a list of 1 to {n} payloads")
+        cap = LinkTelemetry.MAX_BYTES
+        for i, r in enumerate(self.records):
+            if not isinstance(r, bytes) or len(r) > cap:
+                raise f.fail(f"records[{i}]", r, f"must be bytes of <= {cap}")
+        _put(self, "records", tuple(self.records))
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     JointState,
     TorqueCommand,
     NoCommand,
     ControllerTelemetry,
     LinkTelemetry,
+    LinkTelemetryBatch,
     LinkControl,
     PlantControl,
     PlantStatus,

@@ -10,7 +10,9 @@ entities of :mod:`teleop.recording.paths`:
                                   prediction_error, deadline_misses}
     LinkTelemetry (command)       /delay/true (configured delay), /link/realized_delay_s (both
                                   at the command's send time, as D̂ is plotted),
-                                  /link/delivered, /link/dropped
+                                  /link/delivered, /link/dropped; each record of a
+                                  LinkTelemetryBatch alike (a bad record is counted
+                                  undecodable, the others are logged)
     PlantStatus                   /plant/counters/<name>, /plant/mode
     LinkControl (link/changes)    /link/changes (TextLog)
     every key                     /viewer/received/<key>, /viewer/undecodable/<key>,
@@ -41,6 +43,7 @@ from teleop.messages import (
     Keys,
     LinkControl,
     LinkTelemetry,
+    LinkTelemetryBatch,
     Message,
     PlantStatus,
     decode,
@@ -226,6 +229,12 @@ class ViewerSink:
             self._on_controller(msg)
         elif isinstance(msg, LinkTelemetry):
             self._on_link(msg)
+        elif isinstance(msg, LinkTelemetryBatch):
+            for record in msg.records:
+                try:
+                    self._on_link(decode(record, LinkTelemetry))
+                except DecodeError:
+                    self.undecodable[suffix] = self.undecodable.get(suffix, 0) + 1
         elif isinstance(msg, PlantStatus):
             self._on_plant_status(msg)
         elif isinstance(msg, LinkControl) and suffix == LINK_CHANGES_KEY:
