@@ -30,9 +30,11 @@ The machine is named in the output; its timings are noisy (other work on the sam
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,6 +45,7 @@ PROCESSES = ("plant", "link", "viewer", "operator")
 RATES_HZ = (100.0, 200.0)
 REPEAT = 5  # motions per run (6 s each)
 BASE_PORT = 27447  # first of 4 ports per run
+LAST_S = 3.0  # D̂'s median over the run's last seconds, beside its last value
 
 
 def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str) -> dict:
@@ -53,9 +56,20 @@ def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str) -> di
     r = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if r.returncode not in (0, 3):
         sys.exit(f"bench_realtime: the demo at {rate:g} Hz failed: {r.stderr.strip()[-500:]}")
-    metrics = json.loads((out / f"r{rate:g}" / "metrics.json").read_text())
+    run_dir = out / f"r{rate:g}"
+    metrics = json.loads((run_dir / "metrics.json").read_text())
     metrics["bench_wall_s"] = time.monotonic() - t0
+    metrics["d_hat_last_median_s"] = last_median(run_dir / "timeseries.csv", LAST_S)
     return metrics
+
+
+def last_median(trace: Path, span_s: float) -> float:
+    """The median of D̂ over the trace's last ``span_s`` [s]: the end value, less one tick's
+    noise (the issue's figure takes D̂'s very last value)."""
+    with trace.open(newline="") as f:
+        rows = [(float(r["t_s"]), float(r["delay_estimate_s"])) for r in csv.DictReader(f)]
+    end = rows[-1][0]
+    return statistics.median(d for t, d in rows if t >= end - span_s)
 
 
 def ms(x: float | None) -> str:
@@ -86,7 +100,8 @@ def report(rate: float, m: dict) -> None:
     print(f"added delay D̂ − realized {ms(added)} ms = plant send delay p50 {ms(send_s)} + state "
           f"age p50 {ms(age_s)} + rest (the command's two trips) {ms(rest)}; link release error "
           f"p50 {ms(release)} (in the realized delay) "
-          f"(D̂ {d_hat:.4f} s, realized {realized:.5f} s; settle "
+          f"(D̂ {d_hat:.4f} s, realized {realized:.5f} s); D̂'s median over the last "
+          f"{LAST_S:g} s − realized {ms(m['d_hat_last_median_s'] - realized)} ms (settle "
           f"{m['delay_settle_time_s']} s; hold {m.get('hold_share', 0):.1%})")  # fmt: skip
 
 
