@@ -1,8 +1,9 @@
 """The realtime loop at 100 and 200 Hz: ticks, deadlines, CPU per process, the added delay.
 
-Runs ``teleop demo paper-under --rate R --repeat N --isolate on`` (realtime, all four processes,
-the viewer on; ``--isolate``: the operator's control loop busy-waiting on a CPU of its own, the
-other threads on the rest) for each rate and prints, from the run's own reports
+Runs ``teleop demo paper-under --rate R --repeat N --isolate on --cpu-latency auto`` (realtime,
+all four processes, the viewer on; ``--isolate``: the operator's control loop busy-waiting on a
+CPU of its own, the other threads on the rest; ``--cpu-latency``: idle CPUs kept from halting
+where the demo may ask, docs/performance.md) for each rate and prints, from the run's own reports
 (operator_stats, the link's report, metrics.json with each process's CPU sampled from /proc by
 the demo):
 
@@ -22,7 +23,8 @@ the demo):
 
 Usage::
 
-    python benchmarks/bench_realtime.py [--rates 100,200] [--repeat 5]
+    python benchmarks/bench_realtime.py [--rates 100,200] [--repeat 5] [--isolate on|off|auto]
+        [--cpu-latency auto|off|US]
 
 The machine is named in the output; its timings are noisy (other work on the same cores).
 """
@@ -48,10 +50,12 @@ BASE_PORT = 27447  # first of 4 ports per run
 LAST_S = 3.0  # D̂'s median over the run's last seconds, beside its last value
 
 
-def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str) -> dict:
+def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str,
+             cpu_latency: str = "auto") -> dict:  # fmt: skip
     cmd = [sys.executable, "-m", "teleop.cli", "demo", "paper-under", "--rate", repr(rate),
            "--repeat", str(repeat), "--no-figures", "--out", str(out), "--name", f"r{rate:g}",
-           "--base-port", str(port), "--allow-hold", "--isolate", isolate]  # fmt: skip
+           "--base-port", str(port), "--allow-hold", "--isolate", isolate,
+           "--cpu-latency", cpu_latency]  # fmt: skip
     t0 = time.monotonic()
     r = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if r.returncode not in (0, 3):
@@ -80,8 +84,10 @@ def report(rate: float, m: dict) -> None:
     op, link = m["operator"], m["link"]
     expected = int(round(m["sim_time_s"] * rate)) + 1
     ticks, misses = op["ticks"], op["deadline_misses"]
+    limit = m.get("wakeup_limit_us")
     print(f"\n--- {rate:g} Hz: period {1e3 / rate:.2f} ms, {m['sim_time_s']:.1f} s of scenario, "
-          f"wall {m['run_wall_s']:.1f} s ---")  # fmt: skip
+          f"wall {m['run_wall_s']:.1f} s; idle CPUs' wake-up limit "
+          f"{'none' if limit is None else f'{limit} µs'} ---")  # fmt: skip
     print(f"ticks run {ticks} of {expected} ({ticks / expected:.1%}); compute p50 "
           f"{op['compute_time_p50_ms']:.2f} ms, p99 {op['compute_time_p99_ms']:.2f} ms, max "
           f"{op['compute_time_max_ms']:.2f} ms; deadlines missed {misses} "
@@ -114,14 +120,19 @@ def main() -> None:
     ap.add_argument("--isolate", default="on", choices=("auto", "on", "off"),
                     help="the demo's --isolate (default: on: the control loop on a CPU of its "
                     "own, busy-waiting)")  # fmt: skip
+    ap.add_argument("--cpu-latency", default="auto", metavar="auto|off|US",
+                    help="the demo's --cpu-latency (default: auto: 0 µs where the device is "
+                    "writable)")  # fmt: skip
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
           f"Python {platform.python_version()}; load average "
-          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; --isolate {args.isolate}")  # fmt: skip
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; --isolate {args.isolate}, "
+          f"--cpu-latency {args.cpu_latency}")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
         for i, rate in enumerate(float(r) for r in args.rates.split(",")):
+            port = args.base_port + 4 * i
             report(
-                rate, run_demo(rate, args.repeat, Path(tmp), args.base_port + 4 * i, args.isolate)
+                rate, run_demo(rate, args.repeat, Path(tmp), port, args.isolate, args.cpu_latency)
             )
     print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 

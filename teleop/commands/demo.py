@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from teleop.clock import ClockMode
 from teleop.commands.experiment import HOLD_LIMIT, add_allow_hold
 from teleop.demo.plan import DemoOptions
 from teleop.errors import ConfigError, TeleopError
@@ -62,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
     from teleop.trace import RunTrace
     from teleop.transport.placement import allowed_cpus, format_cpus, isolation
     from teleop.transport.signals import install_termination_handlers
+    from teleop.transport.wakeup import limit_wakeup, unavailable
 
     install_termination_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
     scenarios = scenarios_from_args(args)
@@ -79,6 +81,15 @@ def main(args: argparse.Namespace) -> int:
         others, control = isolation(cpus)
         print(f"demo: the operator's control loop on CPU {control}, every other thread on "
               f"{format_cpus(others)} (--isolate off to let the system place them)",
+              file=sys.stderr)  # fmt: skip
+    why_not = unavailable()
+    limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not)
+    if limit_us is not None:
+        limit_wakeup(limit_us)  # held by this process until it ends: the whole run
+        print(f"demo: idle CPUs wake within {limit_us} µs while it runs (Linux PM QoS; "
+              "--cpu-latency off to leave them to the system)", file=sys.stderr)  # fmt: skip
+    elif clock is ClockMode.REALTIME and opts.cpu_latency == plan.AUTO:
+        print(f"demo: the CPUs' wake-up latency is left to the system: {why_not}",
               file=sys.stderr)  # fmt: skip
     settings = plan.DemoSettings(
         name=opts.name or f"{args.preset or 'custom'}-{clock.value}",
@@ -119,6 +130,7 @@ def main(args: argparse.Namespace) -> int:
     measured = link.get("channels", {}).get("command", {}).get("mean_realized_delay_s")
     metrics.update(
         clock=clock.value,
+        wakeup_limit_us=limit_us,
         delay_realized_mean_s=measured,
         operator={k: v for k, v in op.items() if k not in ("command_seq", "state_seq")},
         plant=reports["plant"],

@@ -24,6 +24,7 @@ from teleop.settings.flags import flag, to_argv
 from teleop.sim.dynamics import PlantConfig
 from teleop.sim.gate import GateConfig
 from teleop.transport.placement import format_cpus, isolation
+from teleop.transport.wakeup import parse_limit
 from teleop.transport.zenoh_io import (
     DEFAULT_BASE_PORT,
     DEFAULT_HOST,
@@ -58,6 +59,29 @@ class Isolation(enum.StrEnum):
 AUTO_ISOLATION_CPUS = 3
 
 
+AUTO = "auto"
+OFF = "off"
+
+
+def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None) -> int | None:
+    """The wake-up latency limit a demo holds [µs] (:mod:`teleop.transport.wakeup`), or None.
+
+    Args:
+        setting: ``--cpu-latency``: auto, off or a number of µs.
+        clock: A lockstep demo never asks.
+        why_not: Why this process cannot ask (``wakeup.unavailable()``); auto then does not.
+
+    Raises:
+        ConfigError: ``setting`` is none of those.
+    """
+    asked = None if setting in (AUTO, OFF) else parse_limit(setting)  # checked in any clock
+    if setting == OFF or clock is not ClockMode.REALTIME:
+        return None
+    if setting == AUTO:
+        return None if why_not is not None else 0
+    return asked
+
+
 def isolated_cpus(mode: Isolation, clock: ClockMode, cpus: frozenset[int]) -> frozenset[int] | None:
     """The CPUs a demo splits (:attr:`DemoSettings.cpus`), or None for no placement."""
     if clock is not ClockMode.REALTIME or mode is Isolation.OFF:
@@ -83,6 +107,13 @@ class DemoOptions:
         help="realtime: on gives the operator's control loop the last CPU to itself, where it "
         "busy-waits, and every other thread of the four the rest (2 or more CPUs); auto does so "
         f"with {AUTO_ISOLATION_CPUS} or more CPUs (docs/performance.md)",
+    )
+    cpu_latency: str = flag(
+        "auto",
+        metavar="auto|off|US",
+        help="realtime: while the demo runs, ask Linux that idle CPUs wake within US µs (0: "
+        "never halt: the polling idle loop), through /dev/cpu_dma_latency; auto asks for 0 "
+        "where this process may write it (root), off never asks (docs/performance.md)",
     )
     print_compose: bool = flag(
         False, help="print docker-compose.yml (the same four processes in containers) and exit"

@@ -44,6 +44,8 @@ from teleop.transport.acl import (
 )
 from teleop.transport.base import Sample
 from teleop.transport.placement import apply_cpus, parse_cpus
+from teleop.transport.wakeup import DEVICE as WAKEUP_DEVICE
+from teleop.transport.wakeup import limit_wakeup, parse_limit
 
 #: Environment variables a container (docker-compose.yml) uses to pass endpoints, comma-separated
 #: (set but empty: none), in place of ``--connect`` / ``--listen``.
@@ -161,6 +163,9 @@ class ZenohConfig:
         cpus: The CPUs every thread of the process runs on, applied as the session opens
             (before Zenoh starts its threads, which inherit it: :mod:`teleop.transport.placement`);
             None: wherever the system puts them.
+        wakeup_limit_us: Hold a request that idle CPUs wake within this many µs for the
+            process's life, made as the session opens (:mod:`teleop.transport.wakeup`); None:
+            no request.
     """
 
     mode: str = "peer"
@@ -171,6 +176,7 @@ class ZenohConfig:
     multicast_scouting: bool = False
     secure: Security | None = None
     cpus: frozenset[int] | None = None
+    wakeup_limit_us: int | None = None
 
     def __post_init__(self) -> None:
         if self.cpus is not None:
@@ -304,6 +310,10 @@ def add_zenoh_flags(
         g.add_argument("--cpus", default=None, metavar="LIST",
                        help="run the process's threads on these CPUs only, e.g. 0 or 0,2-3 "
                        "(default: wherever the system puts them)")  # fmt: skip
+        g.add_argument("--cpu-latency", default=None, metavar="US",
+                       help="while it runs, ask Linux that idle CPUs wake within US µs (0: "
+                       f"never halt) through {WAKEUP_DEVICE}, which needs root "
+                       "(docs/performance.md; default: no request)")  # fmt: skip
     g.add_argument("--identity", choices=ROLES, default=default(role), metavar="ROLE",
                    help="which certificate of --secure DIR to present: "
                    f"{', '.join(ROLES)} (default: the process's role; admin for the control "
@@ -400,6 +410,9 @@ def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
         overrides=tuple(overrides),
         secure=secure,
         cpus=None if getattr(args, "cpus", None) is None else parse_cpus(args.cpus),
+        wakeup_limit_us=(
+            None if getattr(args, "cpu_latency", None) is None else parse_limit(args.cpu_latency)
+        ),
     )
 
 
@@ -468,14 +481,17 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
     thread keeps the interpreter alive; docs/transport.md), which is why every process opens its
     session in a ``with`` block of its ``main()``.
 
-    With ``config.cpus`` the process's threads move onto those CPUs first.
+    With ``config.cpus`` the process's threads move onto those CPUs first; with
+    ``config.wakeup_limit_us`` the process holds its wake-up latency request from then on.
 
     Raises:
-        TeleopError: if Zenoh refuses the configuration or cannot open, or the CPUs cannot be
-            used (one line).
+        TeleopError: if Zenoh refuses the configuration or cannot open, the CPUs cannot be
+            used, or the wake-up latency request cannot be made (one line).
     """
     if config.cpus is not None:
         apply_cpus(config.cpus)
+    if config.wakeup_limit_us is not None:
+        limit_wakeup(config.wakeup_limit_us)
     try:
         return zenoh.open(config.to_zenoh())
     except zenoh.ZError as exc:

@@ -1,0 +1,100 @@
+"""The CPU wake-up latency request (``--cpu-latency``): its rules, its device, real processes.
+
+The request itself is the kernel's; what these tests hold is that the code writes the one
+32-bit value the device takes and keeps the file open for the process's life, refuses bad input
+in one line, and that ``teleop demo`` asks exactly when it should.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+from ports import free_port
+from procs import Procs, wait_until
+
+from teleop.clock import ClockMode
+from teleop.demo.plan import wakeup_limit
+from teleop.errors import ConfigError, TeleopError
+from teleop.transport import wakeup
+
+REALTIME, LOCKSTEP = ClockMode.REALTIME, ClockMode.LOCKSTEP
+
+
+def test_a_request_writes_one_int32_and_keeps_the_file_open(tmp_path):
+    device = tmp_path / "cpu_dma_latency"
+    device.write_bytes(b"")
+    before = wakeup.held()
+    wakeup.limit_wakeup(25, str(device))
+    assert device.read_bytes() == struct.pack("=i", 25)
+    assert wakeup.held() == before + 1
+    fd = wakeup._held[-1]
+    assert os.readlink(f"/proc/self/fd/{fd}") == str(device)  # still open: still in force
+
+
+@pytest.mark.parametrize("bad", [-1, wakeup.MAX_LIMIT_US + 1, 1.5, True, "0"])
+def test_a_bad_limit_is_refused_naming_the_flag(tmp_path, bad):
+    with pytest.raises(ConfigError, match="--cpu-latency"):
+        wakeup.limit_wakeup(bad, str(tmp_path / "never-opened"))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("text", ["", "x", "-3", "1e3", str(2**31)])
+def test_a_bad_flag_value_is_refused(text):
+    with pytest.raises(ConfigError, match="--cpu-latency"):
+        wakeup.parse_limit(text)
+
+
+def test_a_device_that_cannot_be_opened_is_one_line(tmp_path):
+    missing = tmp_path / "absent"
+    assert "does not exist" in wakeup.unavailable(str(missing))
+    with pytest.raises(TeleopError) as err:
+        wakeup.limit_wakeup(0, str(missing))
+    assert "\n" not in str(err.value) and "wake-up latency" in str(err.value)
+
+
+def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime():
+    assert wakeup_limit("auto", REALTIME, None) == 0
+    assert wakeup_limit("auto", REALTIME, "not writable") is None  # auto: quietly not
+    assert wakeup_limit("off", REALTIME, None) is None
+    assert wakeup_limit("40", REALTIME, "not writable") == 40  # asked: tried (and may fail)
+    for setting in ("auto", "off", "40"):
+        assert wakeup_limit(setting, LOCKSTEP, None) is None
+    with pytest.raises(ConfigError):  # checked whatever the clock
+        wakeup_limit("soon", LOCKSTEP, None)
+
+
+def test_a_process_holds_its_request_while_it_runs():
+    """A real link with ``--cpu-latency 0`` keeps the device open while it runs; where this
+    user may not write the device, the same command fails in one line."""
+    args = [sys.executable, "-m", "teleop.cli", "link", "--cpu-latency", "0",
+            "--listen", f"tcp/127.0.0.1:{free_port()}"]  # fmt: skip
+    why_not = wakeup.unavailable()
+    if why_not is not None:
+        r = subprocess.run(args, capture_output=True, text=True, timeout=60)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode != 0 and len(lines) == 1 and "wake-up latency" in lines[0]
+        return
+    with Procs() as procs:
+        link = procs.start("link", *args[4:])
+        wait_until(lambda: "listening on" in link.log_text(), 60, what="the link to start")
+        pid = link.popen.pid
+
+        def holds() -> bool:
+            fds = os.listdir(f"/proc/{pid}/fd")
+            return any(_target(pid, fd) == wakeup.DEVICE for fd in fds)
+
+        assert holds()
+        time.sleep(0.2)
+        assert holds()  # not a moment's write: held
+        procs.stop(link)
+
+
+def _target(pid: int, fd: str) -> str:
+    try:
+        return os.readlink(f"/proc/{pid}/fd/{fd}")
+    except OSError:
+        return ""
