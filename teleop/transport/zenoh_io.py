@@ -312,8 +312,8 @@ def add_zenoh_flags(
                        "(default: wherever the system puts them)")  # fmt: skip
         g.add_argument("--cpu-latency", default=None, metavar="US",
                        help="while it runs, ask Linux that idle CPUs wake within US µs (0: "
-                       f"never halt) through {WAKEUP_DEVICE}, which needs root "
-                       "(docs/performance.md; default: no request)")  # fmt: skip
+                       f"never halt) through {WAKEUP_DEVICE}, which needs root; see "
+                       "docs/performance.md (default: no request)")  # fmt: skip
     g.add_argument("--identity", choices=ROLES, default=default(role), metavar="ROLE",
                    help="which certificate of --secure DIR to present: "
                    f"{', '.join(ROLES)} (default: the process's role; admin for the control "
