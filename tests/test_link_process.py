@@ -741,3 +741,47 @@ def test_sigterm_writes_a_consistent_report(tmp_path):
     # the junk payload has no seq, so no telemetry, whatever its fate
     assert len(dropped) in (cmd["dropped"], cmd["dropped"] - 1)
     assert all(t.realized_delay_s is None for t in dropped)
+
+
+def test_the_spin_before_a_release_follows_the_waits_oversleep():
+    """The loop polls the clock for the 99th percentile of its recent timed waits' oversleep
+    (plus a safety), within its bounds; until it has measured 32 waits, for the longest."""
+    from teleop.loop.link import SPIN_MIN_S, SPIN_S, SPIN_SAFETY_S, SPIN_WINDOW, SpinMargin
+
+    spin = SpinMargin()
+    for _ in range(31):
+        spin.observe(1e-5)
+    assert spin.s == SPIN_S  # not enough waits yet
+    spin.observe(1e-5)
+    assert spin.s == SPIN_MIN_S  # 32: measured (1e-5 + the safety is under the floor)
+    rng = np.random.default_rng(4)
+    over = rng.uniform(0.0, 1e-4, SPIN_WINDOW)
+    for x in over:
+        spin.observe(float(x))
+    assert spin.s == pytest.approx(np.quantile(over, 0.99) + SPIN_SAFETY_S)
+    for _ in range(SPIN_WINDOW):  # a quiet spell: the window forgets the old waits
+        spin.observe(-1e-6)  # woke early: counts as 0
+    assert spin.s == SPIN_MIN_S
+    for _ in range(SPIN_WINDOW):  # a slow spell: capped
+        spin.observe(5e-3)
+    assert spin.s == SPIN_S
+
+
+def test_the_loop_s_timer_slack_is_one_nanosecond():
+    import ctypes
+
+    from teleop.transport.wakeup import tighten_timer_slack
+
+    libc = ctypes.CDLL(None)
+    got: list[int] = []
+
+    def probe() -> None:  # a thread of its own: the slack is per thread
+        libc.prctl(29, 50_000, 0, 0, 0)  # PR_SET_TIMERSLACK: Linux's default, 50 µs
+        before = libc.prctl(30, 0, 0, 0, 0)  # PR_GET_TIMERSLACK
+        assert tighten_timer_slack()
+        got.extend([before, libc.prctl(30, 0, 0, 0, 0)])
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    assert got == [50_000, 1]

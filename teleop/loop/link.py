@@ -11,10 +11,10 @@ transport's receiving thread (:meth:`LinkNode.arrive`), and published at its rel
 message due at once (a path with no delay: the state path by default) goes out from that
 thread, without waiting for the loop to wake up. The loop (:func:`run_realtime`) publishes the
 delayed ones: it sleeps until the next release (or until an arrival moves it earlier), and spends
-the last :data:`SPIN_S` before it polling the clock, because a timed wait oversleeps by about
-0.25 ms on Linux. One lock makes each arrival, release and control request atomic.
-``realized_delay_s`` is publish time minus receive time on that clock; ``chosen_delay_s`` is the
-model's.
+the last stretch before it polling the clock, because a timed wait oversleeps: that stretch
+(:class:`SpinMargin`) is learned from the loop's own waits, and the loop's timer slack is 1 ns.
+One lock makes each arrival, release and control request atomic. ``realized_delay_s`` is
+publish time minus receive time on that clock; ``chosen_delay_s`` is the model's.
 
 **Lockstep** (:mod:`teleop.loop.lockstep`, steps 2 and 4): a state is submitted at its ``t_s``
 and answered by one StateBatch; a command is submitted at its ``t_s`` and answered by one
@@ -64,6 +64,7 @@ from teleop.settings.link import apply_settings, settings_of, wire_settings
 from teleop.stats import summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
+from teleop.transport.wakeup import tighten_timer_slack
 
 COMMAND = "command"
 STATE = "state"
@@ -71,8 +72,16 @@ STATE = "state"
 MAX_SAMPLES = 1 << 20
 """Per-message records kept per path (release errors, base delays): ~3 h at 100 Hz."""
 SPIN_S = 4e-4
-"""Last stretch before a release [s] spent polling the clock instead of in a timed wait, which
-oversleeps by ~0.25 ms (p90 ~0.35 ms) on the 2-vCPU test VM."""
+"""Longest stretch before a release [s] spent polling the clock instead of in a timed wait, and
+the stretch until the loop has measured its waits (:class:`SpinMargin`): on the 2-vCPU test VM
+a timed wait oversleeps by 0.02-0.25 ms at the median (p90 0.06-0.35 ms), by the VM's spell,
+its timer slack and whether idle CPUs halt (docs/performance.md)."""
+SPIN_MIN_S = 5e-5
+"""Shortest such stretch [s]."""
+SPIN_SAFETY_S = 2e-5
+"""Added to the measured oversleep [s]."""
+SPIN_WINDOW = 256
+"""Timed waits the stretch is measured over (the latest)."""
 YIELD_ABOVE_S = 1e-4
 """While polling, yield the GIL only when more than this is left [s]."""
 IDLE_WAIT_S = 0.05
@@ -549,6 +558,32 @@ def one_line(text: str) -> str:
 # -- loops -----------------------------------------------------------------------------------------
 
 
+class SpinMargin:
+    """How long before a release the loop stops sleeping and polls the clock, in [s].
+
+    The 99th percentile of the oversleep of the loop's last :data:`SPIN_WINDOW` timed waits,
+    plus :data:`SPIN_SAFETY_S`, within [:data:`SPIN_MIN_S`, :data:`SPIN_S`]; :data:`SPIN_S`
+    until 32 waits are measured. So a release is late only when a wait oversleeps more than
+    almost all of the recent ones did, and the loop spins no longer than the machine needs.
+
+    Attributes:
+        s: The stretch now in force [s].
+    """
+
+    def __init__(self) -> None:
+        self._over = np.zeros(SPIN_WINDOW)
+        self._n = 0
+        self.s = SPIN_S
+
+    def observe(self, oversleep_s: float) -> None:
+        """A timed wait ended ``oversleep_s`` [s] after it was due (negative: early)."""
+        self._over[self._n % SPIN_WINDOW] = max(0.0, oversleep_s)
+        self._n += 1
+        if self._n >= 32 and self._n % 16 == 0:
+            q = float(np.quantile(self._over[: min(self._n, SPIN_WINDOW)], 0.99))
+            self.s = min(SPIN_S, max(SPIN_MIN_S, q + SPIN_SAFETY_S))
+
+
 def wait_until(clock: Clock, t_s: float) -> None:
     """Poll ``clock`` until ``t_s`` [s], yielding the GIL while more than YIELD_ABOVE_S is left."""
     while (remaining := t_s - clock.now_s()) > 0:
@@ -561,13 +596,16 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
     (or :meth:`LinkNode.stop`).
 
     The arrivals come through :meth:`LinkNode.arrive` on the transport's threads; the loop
-    sleeps until the next release is :data:`SPIN_S` away (or an arrival wakes it), polls the
-    clock for the rest, and publishes.
+    sleeps until the next release is :class:`SpinMargin` away (or an arrival wakes it), polls
+    the clock for the rest, and publishes. Its thread's timer slack is set to 1 ns first
+    (:func:`teleop.transport.wakeup.tighten_timer_slack`).
 
     Raises:
         BaseException: what an arrival raised (:attr:`LinkNode.failure`).
     """
     clock = node.clock
+    spin = SpinMargin()
+    tighten_timer_slack()
     while not node.stopped:
         node.wake.clear()
         with node.lock:
@@ -576,15 +614,15 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
         now = clock.now_s()
         wait_s = min(IDLE_WAIT_S, flush_s - now)
         if nxt is not None:
-            wait_s = min(wait_s, nxt - now - SPIN_S)
-        if wait_s > 0:
-            node.wake.wait(wait_s)
+            wait_s = min(wait_s, nxt - now - spin.s)
+        if wait_s > 0 and not node.wake.wait(wait_s):  # timed out: how late did it wake?
+            spin.observe(clock.now_s() - (now + wait_s))
         if node.failure is not None:
             raise node.failure
         with shielded():  # a release published is counted before a stop takes effect
             with node.lock:
                 nxt = node.next_release_s()
-            if nxt is not None and nxt - clock.now_s() <= SPIN_S:
+            if nxt is not None and nxt - clock.now_s() <= spin.s:
                 wait_until(clock, nxt)  # not holding the lock: arrivals go on meanwhile
                 with node.lock:
                     node.release_due()
@@ -613,6 +651,7 @@ __all__ = [
     "COMMAND",
     "STATE",
     "ControlRejectedError",
+    "SpinMargin",
     "LinkLoopConfig",
     "LinkNode",
     "one_line",

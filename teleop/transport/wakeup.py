@@ -19,6 +19,7 @@ Writing the device needs root (or write access granted to it).
 
 from __future__ import annotations
 
+import ctypes
 import os
 import struct
 
@@ -26,6 +27,7 @@ from teleop.errors import ConfigError, TeleopError
 
 DEVICE = "/dev/cpu_dma_latency"
 MAX_LIMIT_US = 2**31 - 1  # the request is one signed 32-bit integer
+PR_SET_TIMERSLACK = 29  # prctl option, linux/prctl.h
 
 _held: list[int] = []  # the open requests: the kernel keeps each while its file is open
 
@@ -82,9 +84,29 @@ def limit_wakeup(limit_us: int, device: str = DEVICE) -> None:
     _held.append(fd)
 
 
+def tighten_timer_slack() -> bool:
+    """Let the kernel delay the calling thread's timed wake-ups by 1 ns at most, not the 50 µs
+    it may add by default to batch them with others (Linux ``PR_SET_TIMERSLACK``); True if set.
+    On the test VM this took a 5.7-ms sleep's oversleep from 74-75 µs to 24 µs at the median
+    (docs/performance.md). Elsewhere (not Linux), nothing: False."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def held() -> int:
     """How many requests this process holds."""
     return len(_held)
 
 
-__all__ = ["DEVICE", "MAX_LIMIT_US", "held", "limit_wakeup", "parse_limit", "unavailable"]
+__all__ = [
+    "DEVICE",
+    "MAX_LIMIT_US",
+    "held",
+    "limit_wakeup",
+    "parse_limit",
+    "tighten_timer_slack",
+    "unavailable",
+]
