@@ -82,6 +82,8 @@ SPIN_SAFETY_S = 2e-5
 """Added to the measured oversleep [s]."""
 SPIN_WINDOW = 256
 """Timed waits the stretch is measured over (the latest)."""
+SPIN_QUANTILE = 0.9
+"""The share of those waits the stretch covers."""
 YIELD_ABOVE_S = 1e-4
 """While polling, yield the GIL only when more than this is left [s]."""
 IDLE_WAIT_S = 0.05
@@ -561,10 +563,13 @@ def one_line(text: str) -> str:
 class SpinMargin:
     """How long before a release the loop stops sleeping and polls the clock, in [s].
 
-    The 99th percentile of the oversleep of the loop's last :data:`SPIN_WINDOW` timed waits,
+    The 90th percentile of the oversleep of the loop's last :data:`SPIN_WINDOW` timed waits,
     plus :data:`SPIN_SAFETY_S`, within [:data:`SPIN_MIN_S`, :data:`SPIN_S`]; :data:`SPIN_S`
-    until 32 waits are measured. So a release is late only when a wait oversleeps more than
-    almost all of the recent ones did, and the loop spins no longer than the machine needs.
+    until 32 waits are measured. So a release is late only when its wait oversleeps more than
+    nine in ten of the recent ones did, and the loop spins no longer than the machine needs.
+    (The waits' tail is the machine's: on the test VM their 99th percentile was about 1.2 ms,
+    past any spin worth paying for; the release error's 99th percentile is that tail either
+    way.)
 
     Attributes:
         s: The stretch now in force [s].
@@ -580,7 +585,7 @@ class SpinMargin:
         self._over[self._n % SPIN_WINDOW] = max(0.0, oversleep_s)
         self._n += 1
         if self._n >= 32 and self._n % 16 == 0:
-            q = float(np.quantile(self._over[: min(self._n, SPIN_WINDOW)], 0.99))
+            q = float(np.quantile(self._over[: min(self._n, SPIN_WINDOW)], SPIN_QUANTILE))
             self.s = min(SPIN_S, max(SPIN_MIN_S, q + SPIN_SAFETY_S))
 
 
