@@ -8,7 +8,11 @@ Usage::
     base = free_block(4)          # base..base+3, e.g. ``teleop demo --base-port {base}``
 
 Race: a port is free when it is checked, and is released before the process under test binds
-it, so another process may take it in between (rare; the test then fails to connect).
+it, so another process may take it in between. Every port here is drawn below the kernel's
+ephemeral range (``/proc/sys/net/ipv4/ip_local_port_range``), from which every outgoing
+connection takes its source port: the many Zenoh sessions of a parallel run connect all the
+time, and one of them once took a demo's port between the check and the bind. Only another
+test's listener can take a port here, and they draw at random too.
 """
 
 from __future__ import annotations
@@ -16,11 +20,21 @@ from __future__ import annotations
 import contextlib
 import random
 import socket
-
-#: The range :func:`free_block` draws from.
-BLOCK_RANGE = (20000, 60000)
+from pathlib import Path
 
 _rng = random.SystemRandom()  # independent of any test's random.seed(...)
+LOWEST = 20000
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default
+
+
+#: The range the ports are drawn from: [LOWEST, the first ephemeral port).
+BLOCK_RANGE = (LOWEST, max(LOWEST + 1000, _ephemeral_low()))
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -34,16 +48,34 @@ def _bind(host: str, port: int) -> socket.socket:
 
 
 def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free on ``host`` now (the OS picks it: bind port 0, read, close)."""
-    with _bind(host, 0) as sock:
-        return sock.getsockname()[1]
+    """A TCP port that is free on ``host`` now, drawn from :data:`BLOCK_RANGE`."""
+    return free_ports(1, host)[0]
 
 
-def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct TCP ports free on ``host`` now (all held open together while chosen)."""
+def free_ports(n: int, host: str = "127.0.0.1", attempts: int = 200) -> list[int]:
+    """``n`` distinct TCP ports free on ``host`` now (all held open together while chosen),
+    drawn at random from :data:`BLOCK_RANGE`.
+
+    Raises:
+        RuntimeError: not found in ``attempts`` tries.
+    """
+    lo, hi = BLOCK_RANGE
     with contextlib.ExitStack() as stack:
-        socks = [stack.enter_context(_bind(host, 0)) for _ in range(n)]
-        return [s.getsockname()[1] for s in socks]
+        ports: list[int] = []
+        for _ in range(attempts):
+            if len(ports) == n:
+                return ports
+            port = _rng.randrange(lo, hi)
+            if port in ports:
+                continue
+            try:
+                stack.enter_context(_bind(host, port))
+            except OSError:
+                continue
+            ports.append(port)
+        if len(ports) == n:
+            return ports
+    raise RuntimeError(f"no {n} free ports on {host} in {attempts} tries")
 
 
 def free_block(n: int, host: str = "127.0.0.1", attempts: int = 200) -> int:
