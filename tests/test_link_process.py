@@ -232,7 +232,7 @@ def realtime_node(**settings) -> tuple[LinkNode, MemoryBus]:
     return LinkNode(config, KEYS, bus, clock), bus
 
 
-def test_an_unimpaired_path_forwards_on_the_receiving_thread_itself():
+def test_an_unimpaired_path_forwards_on_the_arriving_thread_itself():
     """A message due at once goes out inside ``arrive`` (no wait for the loop); a delayed one is
     queued, and the loop is woken only when the next release moves earlier."""
     node, bus = realtime_node(delay_s=0.5)
@@ -298,7 +298,7 @@ def test_arrivals_after_stop_are_not_taken_and_a_failure_reaches_the_loop():
 
 
 def test_concurrent_arrivals_and_releases_account_for_every_message():
-    """Two receiving threads (states, commands) and the loop releasing delayed commands at once:
+    """Two arriving threads (states, commands) and the loop releasing delayed commands at once:
     every message is submitted once, each path forwards in order, none is lost or doubled."""
     node, bus = realtime_node(delay_s=0.002)
     out = bus.subscribe([KEYS.state, KEYS.command])

@@ -159,7 +159,7 @@ def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> 
 
         def loop() -> None:
             run_lockstep(node, inbox, queries)
-    else:  # each arrival is taken on Zenoh's receiving thread (teleop.loop.link)
+    else:  # each arrival is taken on its subscriber's callback thread (teleop.loop.link)
         channel = {keys.command_raw: COMMAND, keys.state_raw: STATE}
         transport.listen(list(channel), lambda key, payload: node.arrive(channel[key], payload))
 

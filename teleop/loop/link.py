@@ -7,12 +7,13 @@ bytes, makes one LinkTelemetry record per message (published in LinkTelemetryBat
 and answers ``link/control``. Its transport and clock are arguments.
 
 **Realtime**: every payload is submitted at its receive time on the link's clock, on the
-transport's receiving thread (:meth:`LinkNode.arrive`), and published at its release time. A
-message due at once (a path with no delay: the state path by default) goes out from that
-thread, without waiting for the loop to wake up. The loop (:func:`run_realtime`) publishes the
-delayed ones: it sleeps until the next release (or until an arrival moves it earlier), and spends
-the last stretch before it polling the clock, because a timed wait oversleeps: that stretch
-(:class:`SpinMargin`) is learned from the loop's own waits, and the loop's timer slack is 1 ns.
+transport's callback thread of its subscriber (:meth:`LinkNode.arrive`), and published at its
+release time. A message due at once (a path with no delay: the state path by default) goes out
+from that thread, without waiting for the loop to wake up. The loop (:func:`run_realtime`)
+publishes the delayed ones: it sleeps until the next release (or until an arrival moves it
+earlier), and spends the last stretch before it polling the clock, because a timed wait
+oversleeps: that stretch (:class:`SpinMargin`) is learned from the loop's own waits, and the
+loop's timer slack is 1 ns.
 One lock makes each arrival, release and control request atomic. ``realized_delay_s`` is
 publish time minus receive time on that clock; ``chosen_delay_s`` is the model's.
 
@@ -234,9 +235,10 @@ class LinkNode:
         self._submit(channel, payload, t_s, -1 if seq is None else seq)
 
     def arrive(self, channel: str, payload: bytes) -> None:
-        """Realtime, on a receiving thread: submit ``payload`` now, publish at once whatever is
-        due (a message of a path with no delay), and set :attr:`wake` if the next release moved
-        earlier than the one the loop waits for, or a new telemetry batch was started. Nothing
+        """Realtime, on a subscriber's callback thread: submit ``payload`` now, publish at once
+        whatever is due (a message of a path with no delay), and set :attr:`wake` if the next
+        release moved earlier than the one the loop waits for, or a new telemetry batch was
+        started. Nothing
         is taken once :meth:`stop` has run; an exception is kept in :attr:`failure` for the loop
         to raise, never lost in a thread.
         """

@@ -382,9 +382,9 @@ class PlantNode:
         """``first`` and every command waiting (up to MAX_DRAIN), aged by the clock's wall time.
 
         Each arrives at the plant time its transport received it (``Sample.t_recv_s``, stamped
-        on Zenoh's receiving thread by the same clock), not when this loop woke up to take it:
-        the loop's wake-up is the simulator's latency, not the arm's. The times are kept in
-        queue order and within [the plant's time, ``t_s``] (a sample stamped before the plant's
+        by the subscriber's callback thread with the same clock), not when this loop woke up to
+        take it: the loop's wake-up is the simulator's latency, not the arm's. The times are kept
+        in queue order and within [the plant's time, ``t_s``] (a sample stamped before the plant's
         clock was reset, or while the last pass integrated past it, arrives at once).
         """
         out: list[Arrival] = []

@@ -42,9 +42,15 @@ def parse_limit(text: str, flag: str = "--cpu-latency") -> int:
         value = int(text)
     except ValueError:
         raise ConfigError(flag, text, "must be a whole number of µs, e.g. 0") from None
-    if not 0 <= value <= MAX_LIMIT_US:
-        raise ConfigError(flag, text, f"must be in 0..{MAX_LIMIT_US} [µs]")
+    _check(value, flag)
     return value
+
+
+def _check(limit_us: object, flag: str = "--cpu-latency") -> None:
+    if isinstance(limit_us, bool) or not isinstance(limit_us, int):
+        raise ConfigError(flag, limit_us, "must be a whole number of µs, e.g. 0")
+    if not 0 <= limit_us <= MAX_LIMIT_US:
+        raise ConfigError(flag, limit_us, f"must be in 0..{MAX_LIMIT_US} [µs]")
 
 
 def unavailable(device: str = DEVICE) -> str | None:
@@ -63,10 +69,7 @@ def limit_wakeup(limit_us: int, device: str = DEVICE) -> None:
         ConfigError: ``limit_us`` is out of range.
         TeleopError: the request cannot be made (one line).
     """
-    if isinstance(limit_us, bool) or not isinstance(limit_us, int):
-        raise ConfigError("--cpu-latency", limit_us, "must be a whole number of µs")
-    if not 0 <= limit_us <= MAX_LIMIT_US:
-        raise ConfigError("--cpu-latency", limit_us, f"must be in 0..{MAX_LIMIT_US} [µs]")
+    _check(limit_us)
     try:
         fd = os.open(device, os.O_WRONLY | os.O_CLOEXEC)
     except OSError as exc:

@@ -662,25 +662,29 @@ class ZenohTransport:
         """One inbox for every sample of ``keys``, in arrival order."""
         inbox = QueueInbox(capacity)
         stamp = self.clock.now_s
-        for key in keys:
-
-            def on(sample: zenoh.Sample, key: str = key) -> None:
-                inbox.put(Sample(key, sample.payload.to_bytes(), stamp()))
-
-            inbox.subscribers.append(self.session.declare_subscriber(key, on))
+        inbox.subscribers += self.listen(
+            keys, lambda key, payload: inbox.put(Sample(key, payload, stamp()))
+        )
         return inbox
 
-    def listen(self, keys: Sequence[str], handler: Callable[[str, bytes], None]) -> None:
-        """Call ``handler(key, payload)`` on Zenoh's receiving thread for each sample of
-        ``keys``, for work that must not wait for a loop to wake up (the link's unimpaired
-        path). The handler does its own locking and must not raise; undeclared with the
-        session."""
+    def listen(
+        self, keys: Sequence[str], handler: Callable[[str, bytes], None]
+    ) -> list[zenoh.Subscriber]:
+        """Call ``handler(key, payload)`` for each sample of ``keys``, on the subscriber's
+        callback thread (zenoh-python runs each subscriber's callbacks on a Python thread of
+        its own, not on the loop's): for work that must not wait for a loop to wake up (the
+        link's unimpaired path), or that only hands the sample on (:meth:`subscribe`). The
+        handler does its own locking and must not raise. The subscribers live as long as the
+        transport and are undeclared with the session; they are returned too."""
+        subs = []
         for key in keys:
 
             def on(sample: zenoh.Sample, key: str = key) -> None:
                 handler(key, sample.payload.to_bytes())
 
-            self._keep.append(self.session.declare_subscriber(key, on))
+            subs.append(self.session.declare_subscriber(key, on))
+        self._keep.extend(subs)
+        return subs
 
     def queryable(self, key: str) -> ZenohQueries:
         """A FIFO channel of requests on ``key``, drained by the loop."""
