@@ -15,7 +15,7 @@ the demo):
   integrate, encoding, the put) and the state's age as a tick starts (its put → plant → link →
   operator, the wait for the tick); the rest is
   what no process measures: the command's two trips (operator → link, link → the plant's
-  receiving thread). The link's release error (how late its spin-wait releases) is printed
+  callback thread). The link's release error (how late its spin-wait releases) is printed
   beside them but is not a part: the realized delay already holds it. (A command acts from the
   instant the plant's transport received it, the physics step split there: neither the plant's
   wake-up nor a physics quantization enters; the compute time does not either, since the input
