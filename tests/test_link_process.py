@@ -744,8 +744,8 @@ def test_sigterm_writes_a_consistent_report(tmp_path):
 
 
 def test_the_spin_before_a_release_follows_the_waits_oversleep():
-    """The loop polls the clock for the 90th percentile of its recent timed waits' oversleep
-    (plus a safety), within its bounds; until it has measured 32 waits, for the longest."""
+    """The loop polls the clock for the median of its recent timed waits' oversleep (plus a
+    safety), within its bounds; until it has measured 32 waits, for the longest."""
     from teleop.loop.link import SPIN_MIN_S, SPIN_S, SPIN_SAFETY_S, SPIN_WINDOW, SpinMargin
 
     spin = SpinMargin()
@@ -758,7 +758,7 @@ def test_the_spin_before_a_release_follows_the_waits_oversleep():
     over = rng.uniform(0.0, 1e-4, SPIN_WINDOW)
     for x in over:
         spin.observe(float(x))
-    assert spin.s == pytest.approx(np.quantile(over, 0.9) + SPIN_SAFETY_S)
+    assert spin.s == pytest.approx(np.quantile(over, 0.5) + SPIN_SAFETY_S)
     for _ in range(SPIN_WINDOW):  # a quiet spell: the window forgets the old waits
         spin.observe(-1e-6)  # woke early: counts as 0
     assert spin.s == SPIN_MIN_S

@@ -83,8 +83,10 @@ SPIN_SAFETY_S = 2e-5
 """Added to the measured oversleep [s]."""
 SPIN_WINDOW = 256
 """Timed waits the stretch is measured over (the latest)."""
-SPIN_QUANTILE = 0.9
-"""The share of those waits the stretch covers."""
+SPIN_QUANTILE = 0.5
+"""The share of those waits the stretch covers: their median. Covering nine in ten (0.9) kept
+the loop polling 0.17-0.19 ms before each release in the demo, 1.3 % of a core at 100 Hz more
+than the median does, for about 30 µs less lateness on average (docs/performance.md)."""
 YIELD_ABOVE_S = 1e-4
 """While polling, yield the GIL only when more than this is left [s]."""
 IDLE_WAIT_S = 0.05
@@ -565,10 +567,11 @@ def one_line(text: str) -> str:
 class SpinMargin:
     """How long before a release the loop stops sleeping and polls the clock, in [s].
 
-    The 90th percentile of the oversleep of the loop's last :data:`SPIN_WINDOW` timed waits,
-    plus :data:`SPIN_SAFETY_S`, within [:data:`SPIN_MIN_S`, :data:`SPIN_S`]; :data:`SPIN_S`
-    until 32 waits are measured. So a release is late only when its wait oversleeps more than
-    nine in ten of the recent ones did, and the loop spins no longer than the machine needs.
+    The :data:`SPIN_QUANTILE` quantile (the median) of the oversleep of the loop's last
+    :data:`SPIN_WINDOW` timed waits, plus :data:`SPIN_SAFETY_S`, within [:data:`SPIN_MIN_S`,
+    :data:`SPIN_S`]; :data:`SPIN_S` until 32 waits are measured. So a release is late only when
+    its wait oversleeps more than half of the recent ones did, and then by the excess only; the
+    polling, paid at every release, stays short.
     (The waits' tail is the machine's: on the test VM their 99th percentile was about 1.2 ms,
     past any spin worth paying for; the release error's 99th percentile is that tail either
     way.)
