@@ -1,9 +1,11 @@
 """The realtime loop at 100 and 200 Hz: ticks, deadlines, CPU per process, the added delay.
 
-Runs ``teleop demo paper-under --rate R --repeat N --isolate on --cpu-latency auto`` (realtime,
-all four processes, the viewer on; ``--isolate``: the operator's control loop busy-waiting on a
-CPU of its own, the other threads on the rest; ``--cpu-latency``: idle CPUs kept from halting
-where the demo may ask, docs/performance.md) for each rate and prints, from the run's own reports
+Runs ``teleop demo paper-under --rate R --repeat N`` (realtime, all four processes, the viewer
+on) for each rate, with the demo's own defaults unless told: ``--priority auto`` (the plant and
+the link under SCHED_FIFO where the demo may set it), ``--isolate auto`` (then, on 2 CPUs or
+more, the operator's control loop busy-waiting on a CPU of its own, the other threads on the
+rest) and ``--cpu-latency auto`` (idle CPUs kept from halting where the demo may ask; all three
+in docs/performance.md), and prints, from the run's own reports
 (operator_stats, the link's report, metrics.json with each process's CPU sampled from /proc by
 the demo):
 
@@ -23,8 +25,8 @@ the demo):
 
 Usage::
 
-    python benchmarks/bench_realtime.py [--rates 100,200] [--repeat 5] [--isolate on|off|auto]
-        [--cpu-latency auto|off|US]
+    python benchmarks/bench_realtime.py [--rates 100,200] [--repeat 5] [--isolate auto|on|off]
+        [--priority auto|on|off] [--cpu-latency auto|off|US]
 
 The machine is named in the output; its timings are noisy (other work on the same cores).
 """
@@ -50,12 +52,12 @@ BASE_PORT = 27447  # first of 4 ports per run
 LAST_S = 3.0  # D̂'s median over the run's last seconds, beside its last value
 
 
-def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str,
-             cpu_latency: str = "auto") -> dict:  # fmt: skip
+def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str = "auto",
+             cpu_latency: str = "auto", priority: str = "auto") -> dict:  # fmt: skip
     cmd = [sys.executable, "-m", "teleop.cli", "demo", "paper-under", "--rate", repr(rate),
            "--repeat", str(repeat), "--no-figures", "--out", str(out), "--name", f"r{rate:g}",
            "--base-port", str(port), "--allow-hold", "--isolate", isolate,
-           "--cpu-latency", cpu_latency]  # fmt: skip
+           "--cpu-latency", cpu_latency, "--priority", priority]  # fmt: skip
     t0 = time.monotonic()
     r = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if r.returncode not in (0, 3):
@@ -84,10 +86,12 @@ def report(rate: float, m: dict) -> None:
     op, link = m["operator"], m["link"]
     expected = int(round(m["sim_time_s"] * rate)) + 1
     ticks, misses = op["ticks"], op["deadline_misses"]
-    limit = m.get("wakeup_limit_us")
+    limit, prio, cpu = m.get("wakeup_limit_us"), m.get("rt_priority"), m.get("control_cpu")
     print(f"\n--- {rate:g} Hz: period {1e3 / rate:.2f} ms, {m['sim_time_s']:.1f} s of scenario, "
-          f"wall {m['run_wall_s']:.1f} s; idle CPUs' wake-up limit "
-          f"{'none' if limit is None else f'{limit} µs'} ---")  # fmt: skip
+          f"wall {m['run_wall_s']:.1f} s; control loop "
+          f"{'placed by the system' if cpu is None else f'alone on CPU {cpu}'}; real-time "
+          f"priority {'none' if not prio else ', '.join(f'{r} {p}' for r, p in prio.items())}; "
+          f"idle CPUs' wake-up limit {'none' if limit is None else f'{limit} µs'} ---")  # fmt: skip
     print(f"ticks run {ticks} of {expected} ({ticks / expected:.1%}); compute p50 "
           f"{op['compute_time_p50_ms']:.2f} ms, p99 {op['compute_time_p99_ms']:.2f} ms, max "
           f"{op['compute_time_max_ms']:.2f} ms; deadlines missed {misses} "
@@ -95,7 +99,7 @@ def report(rate: float, m: dict) -> None:
           f"on {op.get('overload_ticks', 0)} overloaded ticks")  # fmt: skip
     shares = m.get("cpu_share", {})
     print("CPU while the operator ran, share of one core: "
-          + ", ".join(f"{p} {shares.get(p, float('nan')):.0%}" for p in PROCESSES))  # fmt: skip
+          + ", ".join(f"{p} {shares.get(p, float('nan')):.1%}" for p in PROCESSES))  # fmt: skip
     d_hat, realized = m["delay_final_s"], m["delay_realized_mean_s"]
     added = None if realized is None else d_hat - realized
     age = op.get("state_age_p50_ms")
@@ -117,9 +121,10 @@ def main() -> None:
                     help="control rates [Hz], comma-separated")  # fmt: skip
     ap.add_argument("--repeat", type=int, default=REPEAT, help="motions per run (6 s each)")
     ap.add_argument("--base-port", type=int, default=BASE_PORT, help="first of 4 ports per run")
-    ap.add_argument("--isolate", default="on", choices=("auto", "on", "off"),
-                    help="the demo's --isolate (default: on: the control loop on a CPU of its "
-                    "own, busy-waiting)")  # fmt: skip
+    ap.add_argument("--isolate", default="auto", choices=("auto", "on", "off"),
+                    help="the demo's --isolate (default: auto, the demo's own)")  # fmt: skip
+    ap.add_argument("--priority", default="auto", choices=("auto", "on", "off"),
+                    help="the demo's --priority (default: auto, the demo's own)")  # fmt: skip
     ap.add_argument("--cpu-latency", default="auto", metavar="auto|off|US",
                     help="the demo's --cpu-latency (default: auto: 0 µs where the device is "
                     "writable)")  # fmt: skip
@@ -127,13 +132,13 @@ def main() -> None:
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
           f"Python {platform.python_version()}; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; --isolate {args.isolate}, "
-          f"--cpu-latency {args.cpu_latency}")  # fmt: skip
+          f"--priority {args.priority}, --cpu-latency {args.cpu_latency}")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
         for i, rate in enumerate(float(r) for r in args.rates.split(",")):
             port = args.base_port + 4 * i
-            report(
-                rate, run_demo(rate, args.repeat, Path(tmp), port, args.isolate, args.cpu_latency)
-            )
+            m = run_demo(rate, args.repeat, Path(tmp), port, args.isolate, args.cpu_latency,
+                         args.priority)  # fmt: skip
+            report(rate, m)
     print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -101,6 +101,10 @@ def run_command(args: argparse.Namespace) -> int:
     end = "duration"
     error: BaseException | None = None
     zenoh_config = zenoh_config_from_args(args)
+    if config.control_cpu is not None and zenoh_config.rt_priority is not None:
+        raise ConfigError("--rt-priority", zenoh_config.rt_priority,
+                          "cannot go with --control-cpu: Linux throttles a busy-waiting "
+                          "loop under SCHED_FIFO")  # fmt: skip
     with one_line_errors():
         session = open_session(zenoh_config)
     with session:

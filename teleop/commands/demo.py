@@ -61,7 +61,12 @@ def main(args: argparse.Namespace) -> int:
     from teleop.loop.recorder import join_truth, truth_from_report
     from teleop.robot import load_arm
     from teleop.trace import RunTrace
-    from teleop.transport.placement import allowed_cpus, format_cpus, isolation
+    from teleop.transport.placement import (
+        allowed_cpus,
+        format_cpus,
+        isolation,
+        priority_unavailable,
+    )
     from teleop.transport.signals import install_termination_handlers
     from teleop.transport.wakeup import limit_wakeup, unavailable
 
@@ -76,9 +81,20 @@ def main(args: argparse.Namespace) -> int:
     check_feasible(arm, traj)
     duration = run_duration_s(s, traj)
     clock = opts.clock
-    cpus = plan.isolated_cpus(opts.isolate, clock, allowed_cpus())
-    if cpus is not None:
-        others, control = isolation(cpus)
+    why_not_fifo = priority_unavailable() if clock is ClockMode.REALTIME else None
+    rt_priority = plan.prioritized(opts.priority, clock, why_not_fifo)
+    if rt_priority:
+        prio = plan.RT_PRIORITIES
+        print(f"demo: the plant and the link run at real-time priority (SCHED_FIFO "
+              f"{prio['plant']} and {prio['link']}; --priority off to leave them to the "
+              "system)", file=sys.stderr)  # fmt: skip
+    elif clock is ClockMode.REALTIME and opts.priority is plan.Priority.AUTO:
+        print(f"demo: the plant and the link run at the normal priority: {why_not_fifo}",
+              file=sys.stderr)  # fmt: skip
+    cpus = plan.isolated_cpus(opts.isolate, clock, allowed_cpus(), rt_priority)
+    split = None if cpus is None else isolation(cpus)
+    if split is not None:
+        others, control = split
         print(f"demo: the operator's control loop on CPU {control}, every other thread on "
               f"{format_cpus(others)} (--isolate off to let the system place them)",
               file=sys.stderr)  # fmt: skip
@@ -102,6 +118,7 @@ def main(args: argparse.Namespace) -> int:
         viewer_args=("--serve",) if opts.serve else (),
         secure=args.secure,
         cpus=cpus,
+        rt_priority=rt_priority,
     )
     run_dir = settings.run_dir
     print(f"demo: {clock.value} {settings.name}, {duration:.2f} s of scenario; logs in "
@@ -131,6 +148,8 @@ def main(args: argparse.Namespace) -> int:
     metrics.update(
         clock=clock.value,
         wakeup_limit_us=limit_us,
+        rt_priority=dict(plan.RT_PRIORITIES) if rt_priority else None,
+        control_cpu=None if split is None else split[1],
         delay_realized_mean_s=measured,
         operator={k: v for k, v in op.items() if k not in ("command_seq", "state_seq")},
         plant=reports["plant"],

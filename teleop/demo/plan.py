@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop.clock import ClockMode
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
 from teleop.messages.keys import DEFAULT_PREFIX
@@ -46,17 +46,36 @@ class Isolation(enum.StrEnum):
     """Whether a realtime demo gives the operator's control loop a CPU of its own."""
 
     AUTO = "auto"
-    """With :data:`AUTO_ISOLATION_CPUS` or more CPUs to use."""
+    """With :data:`AUTO_ISOLATION_CPUS` or more CPUs to use, or with 2 when the plant and the
+    link run at real-time priority (:class:`Priority`)."""
     ON = "on"
     """With 2 or more."""
     OFF = "off"
     """Never: the system places every thread."""
 
 
-#: ``--isolate auto`` isolates with this many CPUs or more: with 2, the plant, the link and the
-#: viewer would share one, and under other load the plant can starve there (its gate then
-#: holds the arm), so on 2 CPUs it takes ``--isolate on``.
+#: ``--isolate auto`` isolates with this many CPUs or more whatever the priorities. With 2, the
+#: plant, the link and the viewer share one, and under other load an ordinary-priority plant
+#: can starve there (its gate then holds the arm), so on 2 CPUs auto isolates only when the
+#: plant and the link run at real-time priority (docs/performance.md).
 AUTO_ISOLATION_CPUS = 3
+
+
+class Priority(enum.StrEnum):
+    """Whether a realtime demo runs the plant and the link under SCHED_FIFO
+    (:data:`RT_PRIORITIES`), ahead of every ordinary thread on their CPUs."""
+
+    AUTO = "auto"
+    """Where this process may set it (root); otherwise the demo says so and goes on."""
+    ON = "on"
+    """Always: the demo stops in one line where it cannot."""
+    OFF = "off"
+    """Never: the normal policy."""
+
+
+#: The SCHED_FIFO priorities of a prioritized demo: the plant's physics first, then the link's
+#: releases; low in 1-99, below the kernel's own real-time threads.
+RT_PRIORITIES = {"plant": 20, "link": 10}
 
 
 AUTO = "auto"
@@ -82,13 +101,33 @@ def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None) -> int | N
     return asked
 
 
-def isolated_cpus(mode: Isolation, clock: ClockMode, cpus: frozenset[int]) -> frozenset[int] | None:
-    """The CPUs a demo splits (:attr:`DemoSettings.cpus`), or None for no placement."""
+def prioritized(mode: Priority, clock: ClockMode, why_not: str | None) -> bool:
+    """Whether a demo runs the plant and the link at :data:`RT_PRIORITIES`.
+
+    Args:
+        mode: ``--priority``.
+        clock: A lockstep demo never does.
+        why_not: Why this process cannot set them (``placement.priority_unavailable()``).
+
+    Raises:
+        TeleopError: ``on`` where it cannot (one line).
+    """
+    if clock is not ClockMode.REALTIME or mode is Priority.OFF:
+        return False
+    if why_not is not None and mode is Priority.ON:
+        raise TeleopError(f"--priority on: cannot run at real-time priority: {why_not}")
+    return why_not is None
+
+
+def isolated_cpus(
+    mode: Isolation, clock: ClockMode, cpus: frozenset[int], rt_priority: bool = False
+) -> frozenset[int] | None:
+    """The CPUs a demo splits (:attr:`DemoSettings.cpus`), or None for no placement;
+    ``rt_priority``: the plant and the link run at :data:`RT_PRIORITIES`."""
     if clock is not ClockMode.REALTIME or mode is Isolation.OFF:
         return None
-    if len(cpus) < (2 if mode is Isolation.ON else AUTO_ISOLATION_CPUS):
-        return None
-    return cpus
+    needed = 2 if mode is Isolation.ON or rt_priority else AUTO_ISOLATION_CPUS
+    return cpus if len(cpus) >= needed else None
 
 
 @dataclass(frozen=True)
@@ -106,7 +145,15 @@ class DemoOptions:
         Isolation.AUTO,
         help="realtime: on gives the operator's control loop the last CPU to itself, where it "
         "busy-waits, and every other thread of the four the rest (2 or more CPUs); auto does so "
-        f"with {AUTO_ISOLATION_CPUS} or more CPUs (docs/performance.md)",
+        f"with {AUTO_ISOLATION_CPUS} or more CPUs, or 2 with --priority in force "
+        "(docs/performance.md)",
+    )
+    priority: Priority = flag(
+        Priority.AUTO,
+        help="realtime: run the plant and the link under Linux's real-time policy (SCHED_FIFO "
+        f"{RT_PRIORITIES['plant']} and {RT_PRIORITIES['link']}), ahead of any other work on "
+        "their CPUs; auto where this process may (root), on or fail, off never "
+        "(docs/performance.md)",
     )
     cpu_latency: str = flag(
         "auto",
@@ -141,6 +188,8 @@ class DemoSettings:
             control loop gets one to itself (``--control-cpu``: the operator's other threads
             move off it), the plant, the link and the viewer the rest (``--cpus``); None, or
             fewer than 2: no placement.
+        rt_priority: The plant and the link run under SCHED_FIFO at :data:`RT_PRIORITIES`
+            (``--rt-priority``).
     """
 
     name: str
@@ -154,6 +203,7 @@ class DemoSettings:
     viewer_args: tuple[str, ...] = field(default_factory=tuple)
     secure: Path | None = None
     cpus: frozenset[int] | None = None
+    rt_priority: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clock", ClockMode(self.clock))
@@ -245,6 +295,9 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
             if role != "operator":
                 role_args[role] += ("--cpus", format_cpus(others))
         role_args["operator"] += ("--control-cpu", str(control))
+    if settings.rt_priority:
+        for role, priority in RT_PRIORITIES.items():
+            role_args[role] += ("--rt-priority", str(priority))
     return [
         ProcessSpec(role, role_args[role], eps[role], tuple(eps[r] for r in ROLES[:i]),
                     settings.prefix, settings.secure)

@@ -1,4 +1,5 @@
-"""Where a process's threads run: the CPUs it may use, and a CPU of its own for one thread.
+"""Where a process's threads run, and how urgently: the CPUs they may use, a CPU of its own for
+one thread, and Linux's real-time scheduling policy for all of them.
 
 Linux's CPU affinity (``os.sched_setaffinity``), per thread: a thread starts with its creator's
 set, so a set applied to every thread of a process before it starts Zenoh holds for all of its
@@ -6,6 +7,14 @@ threads. :func:`isolate_thread` then moves the calling thread (the operator's co
 one CPU alone and every other thread of the process off it: Zenoh's network threads, which
 deliver its states, run beside the other processes instead of taking turns with the control
 loop. docs/performance.md tells why the control loop busy-waits there rather than sleeping.
+
+The scheduling policy is per thread and inherited the same way. Under ``SCHED_FIFO``
+(:func:`apply_priority`) a thread runs as soon as it is runnable, ahead of every ordinary thread,
+until it blocks or a thread of a higher real-time priority wants its CPU: for processes that
+sleep between messages and must not wait behind other work when one comes (the plant and the
+link on the CPUs an isolated demo leaves them). Linux throttles real-time threads to 95 % of
+each second by default (``kernel.sched_rt_runtime_us``), so a busy-waiting loop must not run
+under it. Setting it needs root (``CAP_SYS_NICE``) or an ``RLIMIT_RTPRIO`` of the priority.
 """
 
 from __future__ import annotations
@@ -17,6 +26,7 @@ from collections.abc import Iterable
 from teleop.errors import ConfigError, TeleopError
 
 MAX_CPU = 4095  # Linux's CONFIG_NR_CPUS ceiling: a larger number is a typo
+MIN_PRIORITY, MAX_PRIORITY = 1, 99  # SCHED_FIFO's range on Linux
 
 
 def parse_cpus(text: str, flag: str = "--cpus") -> frozenset[int]:
@@ -113,6 +123,70 @@ def isolate_thread(cpu: int, flag: str = "--control-cpu") -> frozenset[int]:
     return rest
 
 
+def parse_priority(text: str, flag: str = "--rt-priority") -> int:
+    """A SCHED_FIFO priority from its flag's text.
+
+    Raises:
+        ConfigError: naming ``flag``, for anything but a whole number in 1..99.
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    _check_priority(text if value is None else value, flag)
+    assert value is not None
+    return value
+
+
+def _check_priority(value: object, flag: str = "--rt-priority") -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(flag, value, f"must be a whole number in {MIN_PRIORITY}..{MAX_PRIORITY}")
+    if not MIN_PRIORITY <= value <= MAX_PRIORITY:
+        raise ConfigError(flag, value, f"must be in {MIN_PRIORITY}..{MAX_PRIORITY}")
+
+
+def _fifo(tid: int, priority: int) -> None:
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except ProcessLookupError:  # the thread has ended meanwhile
+        pass
+    except OSError as exc:
+        raise TeleopError(
+            f"cannot run at real-time priority {priority} (SCHED_FIFO): {exc.strerror}"
+            " (needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at least it)"
+        ) from None
+
+
+def apply_priority(priority: int) -> None:
+    """Run every thread of this process, and every thread it starts from now on, under
+    SCHED_FIFO at ``priority``.
+
+    Raises:
+        ConfigError: ``priority`` is not in 1..99.
+        TeleopError: the system refused (one line).
+    """
+    _check_priority(priority)
+    for tid in _threads():
+        _fifo(tid, priority)
+
+
+def priority_unavailable(priority: int = MAX_PRIORITY) -> str | None:
+    """Why this process cannot run threads at ``priority`` under SCHED_FIFO, in a few words, or
+    None if it can. Tried on a thread of its own that ends at once: nothing else changes."""
+    why: list[str] = []
+
+    def attempt() -> None:
+        try:
+            _fifo(0, priority)
+        except TeleopError as exc:
+            why.append(str(exc).partition(": ")[2] or str(exc))
+
+    t = threading.Thread(target=attempt, name="priority-probe")
+    t.start()
+    t.join()
+    return why[0] if why else None
+
+
 def isolation(cpus: frozenset[int]) -> tuple[frozenset[int], int] | None:
     """How a set of CPUs splits for a control thread of its own: (the others', the control's),
     the highest-numbered CPU going to the control thread; None for fewer than 2 CPUs."""
@@ -123,11 +197,16 @@ def isolation(cpus: frozenset[int]) -> tuple[frozenset[int], int] | None:
 
 
 __all__ = [
+    "MAX_PRIORITY",
+    "MIN_PRIORITY",
     "allowed_cpus",
     "apply_cpus",
+    "apply_priority",
     "check_cpus",
     "format_cpus",
     "isolate_thread",
     "isolation",
     "parse_cpus",
+    "parse_priority",
+    "priority_unavailable",
 ]

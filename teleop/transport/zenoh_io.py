@@ -43,7 +43,7 @@ from teleop.transport.acl import (
     tls_settings,
 )
 from teleop.transport.base import Sample
-from teleop.transport.placement import apply_cpus, parse_cpus
+from teleop.transport.placement import apply_cpus, apply_priority, parse_cpus, parse_priority
 from teleop.transport.wakeup import DEVICE as WAKEUP_DEVICE
 from teleop.transport.wakeup import limit_wakeup, parse_limit
 
@@ -166,6 +166,9 @@ class ZenohConfig:
         wakeup_limit_us: Hold a request that idle CPUs wake within this many µs for the
             process's life, made as the session opens (:mod:`teleop.transport.wakeup`); None:
             no request.
+        rt_priority: Run every thread of the process under SCHED_FIFO at this priority
+            (1-99), applied as the session opens, like ``cpus``
+            (:func:`teleop.transport.placement.apply_priority`); None: the normal policy.
     """
 
     mode: str = "peer"
@@ -177,6 +180,7 @@ class ZenohConfig:
     secure: Security | None = None
     cpus: frozenset[int] | None = None
     wakeup_limit_us: int | None = None
+    rt_priority: int | None = None
 
     def __post_init__(self) -> None:
         if self.cpus is not None:
@@ -314,6 +318,11 @@ def add_zenoh_flags(
                        help="while it runs, ask Linux that idle CPUs wake within US µs (0: "
                        f"never halt) through {WAKEUP_DEVICE}, which needs root; see "
                        "docs/performance.md (default: no request)")  # fmt: skip
+        g.add_argument("--rt-priority", default=None, metavar="N",
+                       help="run the process's threads under Linux's real-time policy "
+                       "(SCHED_FIFO) at priority N, 1-99, which needs root; not for a "
+                       "busy-waiting loop (docs/performance.md) "
+                       "(default: the normal policy)")  # fmt: skip
     g.add_argument("--identity", choices=ROLES, default=default(role), metavar="ROLE",
                    help="which certificate of --secure DIR to present: "
                    f"{', '.join(ROLES)} (default: the process's role; admin for the control "
@@ -413,6 +422,9 @@ def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
         wakeup_limit_us=(
             None if getattr(args, "cpu_latency", None) is None else parse_limit(args.cpu_latency)
         ),
+        rt_priority=(
+            None if getattr(args, "rt_priority", None) is None else parse_priority(args.rt_priority)
+        ),
     )
 
 
@@ -481,15 +493,19 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
     thread keeps the interpreter alive; docs/transport.md), which is why every process opens its
     session in a ``with`` block of its ``main()``.
 
-    With ``config.cpus`` the process's threads move onto those CPUs first; with
-    ``config.wakeup_limit_us`` the process holds its wake-up latency request from then on.
+    With ``config.cpus`` the process's threads move onto those CPUs first, with
+    ``config.rt_priority`` they go under SCHED_FIFO, and with ``config.wakeup_limit_us`` the
+    process holds its wake-up latency request from then on.
 
     Raises:
         TeleopError: if Zenoh refuses the configuration or cannot open, the CPUs cannot be
-            used, or the wake-up latency request cannot be made (one line).
+            used, the priority cannot be set, or the wake-up latency request cannot be made
+            (one line).
     """
     if config.cpus is not None:
         apply_cpus(config.cpus)
+    if config.rt_priority is not None:
+        apply_priority(config.rt_priority)
     if config.wakeup_limit_us is not None:
         limit_wakeup(config.wakeup_limit_us)
     try:

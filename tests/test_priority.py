@@ -1,0 +1,170 @@
+"""Real-time priority (``--rt-priority``, ``teleop demo --priority``): its rules, real threads,
+real processes.
+
+The scheduling is the kernel's; what these tests hold is that every thread of a process, the
+ones it has and the ones it starts later (Zenoh's), goes under SCHED_FIFO at the priority asked,
+that bad input is refused in one line, and that the demo asks, and isolates on 2 CPUs, exactly
+when it should. Priorities are only ever set in child processes, never in the test's own.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from ports import free_port
+from procs import Procs, wait_until
+
+from teleop.clock import ClockMode
+from teleop.demo.plan import (
+    RT_PRIORITIES,
+    Isolation,
+    Priority,
+    isolated_cpus,
+    prioritized,
+)
+from teleop.errors import ConfigError, TeleopError
+from teleop.transport import placement
+
+REALTIME, LOCKSTEP = ClockMode.REALTIME, ClockMode.LOCKSTEP
+CANNOT = placement.priority_unavailable()
+
+
+def _policies(pid: int) -> dict[int, tuple[int, int]]:
+    """tid -> (policy, real-time priority) of every thread of ``pid``, from /proc."""
+    got = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:  # ended meanwhile
+            continue
+        fields = stat[stat.rindex(")") + 2 :].split()
+        got[int(tid)] = (int(fields[38]), int(fields[37]))  # stat fields 41 and 40
+    return got
+
+
+@pytest.mark.parametrize("text", ["", "x", "0", "100", "-1", "1.5", "1e1"])
+def test_a_bad_priority_is_refused_naming_the_flag(text):
+    with pytest.raises(ConfigError, match="--rt-priority"):
+        placement.parse_priority(text)
+
+
+@pytest.mark.parametrize("bad", [0, 100, 1.5, True, "20"])
+def test_apply_refuses_a_bad_priority_before_touching_a_thread(bad):
+    with pytest.raises(ConfigError, match="--rt-priority"):
+        placement.apply_priority(bad)  # type: ignore[arg-type]
+
+
+def test_the_probe_changes_nothing_in_the_caller():
+    before = os.sched_getscheduler(0)
+    placement.priority_unavailable()
+    assert os.sched_getscheduler(0) == before
+
+
+def test_every_thread_and_every_later_thread_goes_under_fifo():
+    """In a child: two threads before, one started after; all at SCHED_FIFO 7. Where this user
+    may not, the same call fails in one line."""
+    code = textwrap.dedent(
+        """
+        import os, sys, threading
+        from teleop.errors import TeleopError
+        from teleop.transport.placement import apply_priority
+        stop = threading.Event()
+        early = threading.Thread(target=stop.wait); early.start()
+        try:
+            apply_priority(7)
+        except TeleopError as exc:
+            stop.set(); print("refused", exc); sys.exit(0)
+        late = threading.Thread(target=stop.wait); late.start()
+        tids = [threading.get_native_id(), early.native_id, late.native_id]
+        print(" ".join(f"{os.sched_getscheduler(t)}:{os.sched_getparam(t).sched_priority}"
+                       for t in tids))
+        stop.set()
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout.strip()
+    if CANNOT is not None:
+        assert out.startswith("refused") and "\n" not in out and "real-time priority" in out
+        return
+    assert out.split() == [f"{os.SCHED_FIFO}:7"] * 3
+
+
+def test_the_demo_prioritizes_where_it_may_and_only_in_realtime():
+    assert prioritized(Priority.AUTO, REALTIME, None)
+    assert not prioritized(Priority.AUTO, REALTIME, "not permitted")  # auto: quietly not
+    assert prioritized(Priority.ON, REALTIME, None)
+    with pytest.raises(TeleopError, match="not permitted"):
+        prioritized(Priority.ON, REALTIME, "not permitted")
+    assert not prioritized(Priority.OFF, REALTIME, None)
+    for mode in Priority:
+        assert not prioritized(mode, LOCKSTEP, None)
+        assert not prioritized(mode, LOCKSTEP, "not permitted")  # lockstep never asks
+    assert RT_PRIORITIES["plant"] > RT_PRIORITIES["link"] >= placement.MIN_PRIORITY
+
+
+def test_auto_isolates_two_cpus_only_with_the_priorities():
+    two, three = frozenset({0, 1}), frozenset({0, 1, 2})
+    assert isolated_cpus(Isolation.AUTO, REALTIME, two) is None
+    assert isolated_cpus(Isolation.AUTO, REALTIME, two, rt_priority=True) == two
+    assert isolated_cpus(Isolation.AUTO, REALTIME, three) == three
+    assert isolated_cpus(Isolation.AUTO, REALTIME, frozenset({3}), rt_priority=True) is None
+    assert isolated_cpus(Isolation.OFF, REALTIME, two, rt_priority=True) is None
+    assert isolated_cpus(Isolation.AUTO, LOCKSTEP, two, rt_priority=True) is None
+
+
+def test_a_process_runs_every_thread_at_its_priority():
+    """A real link with ``--rt-priority 10``: each of its threads, Zenoh's included, under
+    SCHED_FIFO 10 while it runs; where this user may not, the command fails in one line."""
+    args = [sys.executable, "-m", "teleop.cli", "link", "--rt-priority", "10",
+            "--listen", f"tcp/127.0.0.1:{free_port()}"]  # fmt: skip
+    if CANNOT is not None:
+        r = subprocess.run(args, capture_output=True, text=True, timeout=60)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode != 0 and len(lines) == 1 and "real-time priority" in lines[0]
+        return
+    with Procs() as procs:
+        link = procs.start("link", *args[4:])
+        wait_until(lambda: "listening on" in link.log_text(), 60, what="the link to start")
+        got = _policies(link.popen.pid)
+        procs.stop(link)
+    assert len(got) >= 4, got  # Python's thread and Zenoh's runtime threads
+    assert set(got.values()) == {(os.SCHED_FIFO, 10)}, got
+
+
+def test_a_busy_waiting_operator_refuses_a_priority():
+    r = subprocess.run(
+        [sys.executable, "-m", "teleop.cli", "operator", "--control-cpu", "0",
+         "--rt-priority", "10", "--listen", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "--rt-priority" in lines[0] and "--control-cpu" in lines[0]
+
+
+def test_the_demo_plan_gives_the_plant_and_the_link_their_priorities(tmp_path):
+    from teleop.demo.plan import DemoSettings, plan
+    from teleop.experiment.scenario import Scenario
+
+    def specs(rt_priority: bool) -> dict[str, tuple[str, ...]]:
+        cpus = frozenset({0, 1})
+        s = DemoSettings(name="x", out_dir=tmp_path, clock=REALTIME, scenario=Scenario(),
+                         duration_s=1.0, cpus=cpus, rt_priority=rt_priority)  # fmt: skip
+        return {p.role: p.args for p in plan(s)}
+
+    def flag_of(args: tuple[str, ...]) -> str | None:
+        return args[args.index("--rt-priority") + 1] if "--rt-priority" in args else None
+
+    on, off = specs(True), specs(False)
+    assert {r: flag_of(a) for r, a in on.items()} == {
+        "plant": str(RT_PRIORITIES["plant"]), "link": str(RT_PRIORITIES["link"]),
+        "viewer": None, "operator": None,  # the operator busy-waits: never under SCHED_FIFO
+    }  # fmt: skip
+    assert all(flag_of(a) is None for a in off.values())
+    assert on["operator"] == off["operator"]
