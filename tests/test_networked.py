@@ -90,7 +90,10 @@ def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path):
 def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     from teleop.recording.readback import entity_paths, has_blueprint, scalar_series
 
-    out = demo(tmp_path, "paper-under", "--no-figures")  # figures: tests/test_figures.py
+    # --isolate off: with the suite's other workers on the same 2 cores, an isolated demo (one
+    # CPU busy-waiting, the plant and the link ahead of everything on the other) would starve
+    # their processes; isolation has its own test (tests/test_placement.py)
+    out = demo(tmp_path, "paper-under", "--no-figures", "--isolate", "off")  # figures: test_figures
     assert out.returncode == 0, out.stderr + out.stdout
     run_dir = tmp_path / "paper-under-realtime"
     m = json.loads((run_dir / "metrics.json").read_text())

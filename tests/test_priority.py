@@ -20,13 +20,8 @@ from ports import free_port
 from procs import Procs, wait_until
 
 from teleop.clock import ClockMode
-from teleop.demo.plan import (
-    RT_PRIORITIES,
-    Isolation,
-    Priority,
-    isolated_cpus,
-    prioritized,
-)
+from teleop.demo.plan import RT_PRIORITIES, Isolation, Priority
+from teleop.demo.plan import placement as demo_placement
 from teleop.errors import ConfigError, TeleopError
 from teleop.transport import placement
 
@@ -95,27 +90,42 @@ def test_every_thread_and_every_later_thread_goes_under_fifo():
     assert out.split() == [f"{os.SCHED_FIFO}:7"] * 3
 
 
-def test_the_demo_prioritizes_where_it_may_and_only_in_realtime():
-    assert prioritized(Priority.AUTO, REALTIME, None)
-    assert not prioritized(Priority.AUTO, REALTIME, "not permitted")  # auto: quietly not
-    assert prioritized(Priority.ON, REALTIME, None)
-    with pytest.raises(TeleopError, match="not permitted"):
-        prioritized(Priority.ON, REALTIME, "not permitted")
-    assert not prioritized(Priority.OFF, REALTIME, None)
-    for mode in Priority:
-        assert not prioritized(mode, LOCKSTEP, None)
-        assert not prioritized(mode, LOCKSTEP, "not permitted")  # lockstep never asks
+TWO, THREE = frozenset({0, 1}), frozenset({0, 1, 2})
+NO = "not permitted"
+
+
+@pytest.mark.parametrize(
+    ("isolate", "priority", "cpus", "why_not", "expected"),
+    [
+        # auto, auto: on 2 CPUs both or neither; with 3, isolation either way
+        (Isolation.AUTO, Priority.AUTO, TWO, None, (TWO, True)),
+        (Isolation.AUTO, Priority.AUTO, TWO, NO, (None, False)),
+        (Isolation.AUTO, Priority.AUTO, THREE, None, (THREE, True)),
+        (Isolation.AUTO, Priority.AUTO, THREE, NO, (THREE, False)),
+        # auto priority only beside an isolated control loop
+        (Isolation.OFF, Priority.AUTO, TWO, None, (None, False)),
+        (Isolation.ON, Priority.AUTO, TWO, NO, (TWO, False)),
+        # on: always, isolated or not
+        (Isolation.OFF, Priority.ON, TWO, None, (None, True)),
+        (Isolation.AUTO, Priority.ON, TWO, None, (TWO, True)),
+        # off: never; then auto isolation on 2 CPUs does not happen either
+        (Isolation.AUTO, Priority.OFF, TWO, None, (None, False)),
+        (Isolation.ON, Priority.OFF, TWO, None, (TWO, False)),
+        (Isolation.AUTO, Priority.AUTO, frozenset({3}), None, (None, False)),  # 1 CPU
+    ],
+)
+def test_the_demo_places_and_prioritizes_by_its_flags(isolate, priority, cpus, why_not, expected):
+    assert demo_placement(isolate, priority, REALTIME, cpus, why_not) == expected
+
+
+def test_priority_on_where_it_cannot_is_one_line_and_lockstep_never_asks():
+    with pytest.raises(TeleopError, match=NO) as err:
+        demo_placement(Isolation.AUTO, Priority.ON, REALTIME, TWO, NO)
+    assert "\n" not in str(err.value)
+    for isolate in Isolation:
+        for priority in Priority:
+            assert demo_placement(isolate, priority, LOCKSTEP, THREE, NO) == (None, False)
     assert RT_PRIORITIES["plant"] > RT_PRIORITIES["link"] >= placement.MIN_PRIORITY
-
-
-def test_auto_isolates_two_cpus_only_with_the_priorities():
-    two, three = frozenset({0, 1}), frozenset({0, 1, 2})
-    assert isolated_cpus(Isolation.AUTO, REALTIME, two) is None
-    assert isolated_cpus(Isolation.AUTO, REALTIME, two, rt_priority=True) == two
-    assert isolated_cpus(Isolation.AUTO, REALTIME, three) == three
-    assert isolated_cpus(Isolation.AUTO, REALTIME, frozenset({3}), rt_priority=True) is None
-    assert isolated_cpus(Isolation.OFF, REALTIME, two, rt_priority=True) is None
-    assert isolated_cpus(Isolation.AUTO, LOCKSTEP, two, rt_priority=True) is None
 
 
 def test_a_process_runs_every_thread_at_its_priority():

@@ -82,16 +82,16 @@ def main(args: argparse.Namespace) -> int:
     duration = run_duration_s(s, traj)
     clock = opts.clock
     why_not_fifo = priority_unavailable() if clock is ClockMode.REALTIME else None
-    rt_priority = plan.prioritized(opts.priority, clock, why_not_fifo)
+    cpus, rt_priority = plan.placement(opts.isolate, opts.priority, clock, allowed_cpus(),
+                                       why_not_fifo)  # fmt: skip
     if rt_priority:
         prio = plan.RT_PRIORITIES
         print(f"demo: the plant and the link run at real-time priority (SCHED_FIFO "
               f"{prio['plant']} and {prio['link']}; --priority off to leave them to the "
               "system)", file=sys.stderr)  # fmt: skip
-    elif clock is ClockMode.REALTIME and opts.priority is plan.Priority.AUTO:
+    elif why_not_fifo is not None and opts.priority is plan.Priority.AUTO:
         print(f"demo: the plant and the link run at the normal priority: {why_not_fifo}",
               file=sys.stderr)  # fmt: skip
-    cpus = plan.isolated_cpus(opts.isolate, clock, allowed_cpus(), rt_priority)
     split = None if cpus is None else isolation(cpus)
     if split is not None:
         others, control = split

@@ -46,8 +46,8 @@ class Isolation(enum.StrEnum):
     """Whether a realtime demo gives the operator's control loop a CPU of its own."""
 
     AUTO = "auto"
-    """With :data:`AUTO_ISOLATION_CPUS` or more CPUs to use, or with 2 when the plant and the
-    link run at real-time priority (:class:`Priority`)."""
+    """With :data:`AUTO_ISOLATION_CPUS` or more CPUs to use, or with 2 where the plant and the
+    link can run at real-time priority (:class:`Priority`, not ``off``)."""
     ON = "on"
     """With 2 or more."""
     OFF = "off"
@@ -66,9 +66,10 @@ class Priority(enum.StrEnum):
     (:data:`RT_PRIORITIES`), ahead of every ordinary thread on their CPUs."""
 
     AUTO = "auto"
-    """Where this process may set it (root); otherwise the demo says so and goes on."""
+    """With the control loop isolated, where this process may set it (root); otherwise the
+    demo says so and goes on."""
     ON = "on"
-    """Always: the demo stops in one line where it cannot."""
+    """Always, isolated or not: the demo stops in one line where it cannot."""
     OFF = "off"
     """Never: the normal policy."""
 
@@ -101,24 +102,6 @@ def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None) -> int | N
     return asked
 
 
-def prioritized(mode: Priority, clock: ClockMode, why_not: str | None) -> bool:
-    """Whether a demo runs the plant and the link at :data:`RT_PRIORITIES`.
-
-    Args:
-        mode: ``--priority``.
-        clock: A lockstep demo never does.
-        why_not: Why this process cannot set them (``placement.priority_unavailable()``).
-
-    Raises:
-        TeleopError: ``on`` where it cannot (one line).
-    """
-    if clock is not ClockMode.REALTIME or mode is Priority.OFF:
-        return False
-    if why_not is not None and mode is Priority.ON:
-        raise TeleopError(f"--priority on: cannot run at real-time priority: {why_not}")
-    return why_not is None
-
-
 def isolated_cpus(
     mode: Isolation, clock: ClockMode, cpus: frozenset[int], rt_priority: bool = False
 ) -> frozenset[int] | None:
@@ -128,6 +111,40 @@ def isolated_cpus(
         return None
     needed = 2 if mode is Isolation.ON or rt_priority else AUTO_ISOLATION_CPUS
     return cpus if len(cpus) >= needed else None
+
+
+def placement(
+    isolate: Isolation,
+    priority: Priority,
+    clock: ClockMode,
+    cpus: frozenset[int],
+    why_not: str | None,
+) -> tuple[frozenset[int] | None, bool]:
+    """Where a demo runs its threads and how urgently: the CPUs it splits (None: no placement)
+    and whether the plant and the link run at :data:`RT_PRIORITIES`.
+
+    ``--priority auto`` prioritizes only with the control loop isolated: beside a control loop
+    that sleeps on the same CPUs, a plant and a link under SCHED_FIFO preempt its ticks (at
+    200 Hz on 2 CPUs, 173 missed deadlines in 18 s against 34 without; docs/performance.md).
+    On 2 CPUs ``--isolate auto`` isolates only where the priorities can be set.
+
+    Args:
+        isolate: ``--isolate``.
+        priority: ``--priority``.
+        clock: Lockstep: neither, ever.
+        cpus: The CPUs the demo may use.
+        why_not: Why this process cannot set a real-time priority
+            (``placement.priority_unavailable()``), or None.
+
+    Raises:
+        TeleopError: ``--priority on`` in realtime where it cannot (one line).
+    """
+    realtime = clock is ClockMode.REALTIME
+    if realtime and priority is Priority.ON and why_not is not None:
+        raise TeleopError(f"--priority on: cannot run at real-time priority: {why_not}")
+    can = realtime and priority is not Priority.OFF and why_not is None
+    split = isolated_cpus(isolate, clock, cpus, can)
+    return split, can and (split is not None or priority is Priority.ON)
 
 
 @dataclass(frozen=True)
@@ -145,15 +162,15 @@ class DemoOptions:
         Isolation.AUTO,
         help="realtime: on gives the operator's control loop the last CPU to itself, where it "
         "busy-waits, and every other thread of the four the rest (2 or more CPUs); auto does so "
-        f"with {AUTO_ISOLATION_CPUS} or more CPUs, or 2 with --priority in force "
-        "(docs/performance.md)",
+        f"with {AUTO_ISOLATION_CPUS} or more CPUs, or 2 where --priority can run the plant and "
+        "the link at real-time priority (docs/performance.md)",
     )
     priority: Priority = flag(
         Priority.AUTO,
         help="realtime: run the plant and the link under Linux's real-time policy (SCHED_FIFO "
         f"{RT_PRIORITIES['plant']} and {RT_PRIORITIES['link']}), ahead of any other work on "
-        "their CPUs; auto where this process may (root), on or fail, off never "
-        "(docs/performance.md)",
+        "their CPUs; auto with the control loop isolated, where this process may (root); on "
+        "always, or fail; off never (docs/performance.md)",
     )
     cpu_latency: str = flag(
         "auto",
