@@ -1,11 +1,12 @@
 """The realtime loop at 100 and 200 Hz: ticks, deadlines, CPU per process, the added delay.
 
 Runs ``teleop demo paper-under --rate R --repeat N`` (realtime, all four processes, the viewer
-on) for each rate, with the demo's own defaults unless told: ``--priority auto`` (the plant and
-the link under SCHED_FIFO where the demo may set it), ``--isolate auto`` (then, on 2 CPUs or
-more, the operator's control loop busy-waiting on a CPU of its own, the other threads on the
-rest) and ``--cpu-latency auto`` (idle CPUs kept from halting where the demo may ask; all three
-in docs/performance.md), and prints, from the run's own reports
+on) for each rate, with the demo's own defaults unless told: ``--isolate auto`` (the operator's
+control loop busy-waiting on a CPU of its own, the other threads on the rest: with 3 CPUs or
+more, or with 2 where the plant and the link can run at real-time priority), ``--priority
+auto`` (the plant and the link under SCHED_FIFO whenever the loop is isolated and the demo may
+set it) and ``--cpu-latency auto`` (idle CPUs kept from halting where the demo may ask; all
+three in docs/performance.md), and prints, from the run's own reports
 (operator_stats, the link's report, metrics.json with each process's CPU sampled from /proc by
 the demo):
 

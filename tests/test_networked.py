@@ -215,7 +215,9 @@ def test_demo_interrupted_stops_every_process(tmp_path, sig):
 
     port = free_block(DEMO_PORTS)
     with Procs() as procs:
-        d = procs.start("demo", "--out", str(tmp_path), "--base-port", str(port), name="demo")
+        # --isolate off (and so no real-time priority): see test_b
+        d = procs.start("demo", "--out", str(tmp_path), "--base-port", str(port),
+                        "--isolate", "off", name="demo")  # fmt: skip
         marker = f"127.0.0.1:{port + 3}"  # the operator's endpoint: every child mentions it...
         wait_until(lambda: _processes_mentioning(f"--listen tcp/{marker}"), WAIT_S,
                    what="the operator to start")  # fmt: skip

@@ -9,6 +9,7 @@ run; the polling inbox is checked over a real Zenoh session.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import re
@@ -223,10 +224,14 @@ def test_a_polling_inbox_refuses_a_negative_nap():
 def test_an_isolated_demo_places_its_processes_and_writes_its_run(tmp_path):
     """``teleop demo --isolate on`` end to end, 2 s in realtime: the control loop on the last
     CPU, the plant, the link and the viewer told the rest, every report written. (Its timing is
-    the benchmark's business, and under a loaded test run the plant may hold: not asserted.)"""
+    the benchmark's business, and under a loaded test run the plant may hold: not asserted.)
+    ``--priority off``: a plant and a link under SCHED_FIFO beside a busy-waiting loop would
+    leave the suite's other workers' processes one CPU's scraps (tests/test_priority.py runs a
+    real process at real-time priority)."""
     allowed = sorted(os.sched_getaffinity(0))
     r = subprocess.run(
-        [sys.executable, "-m", "teleop.cli", "demo", "--isolate", "on", "--duration", "2",
+        [sys.executable, "-m", "teleop.cli", "demo", "--isolate", "on", "--priority", "off",
+         "--duration", "2",
          "--no-figures", "--allow-hold", "--name", "run", "--out", str(tmp_path),
          "--base-port", str(free_block(4))],
         capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
@@ -239,3 +244,6 @@ def test_an_isolated_demo_places_its_processes_and_writes_its_run(tmp_path):
     # 0 converged, 3 diverged, 2 not a valid experiment; a process that failed says so
     failed = re.search(r"exited (at start|early|with errors)|failed \(exit", r.stderr)
     assert r.returncode in (0, 2, 3) and failed is None, r.stderr[-800:]
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert (metrics["control_cpu"], metrics["rt_priority"]) == (allowed[-1], None)
+    assert "real-time priority" not in r.stderr

@@ -4,7 +4,9 @@ real processes.
 The scheduling is the kernel's; what these tests hold is that every thread of a process, the
 ones it has and the ones it starts later (Zenoh's), goes under SCHED_FIFO at the priority asked,
 that bad input is refused in one line, and that the demo asks, and isolates on 2 CPUs, exactly
-when it should. Priorities are only ever set in child processes, never in the test's own.
+when it should. Priorities are only ever applied in child processes; in the test's own, only
+the probe (:func:`teleop.transport.placement.priority_unavailable`) tries one, on a thread of its
+own that ends at once.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from teleop.errors import ConfigError, TeleopError
 from teleop.transport import placement
 
 REALTIME, LOCKSTEP = ClockMode.REALTIME, ClockMode.LOCKSTEP
-CANNOT = placement.priority_unavailable()
+CANNOT = {p: placement.priority_unavailable(p) for p in (7, 10)}  # the priorities tried here
 
 
 def _policies(pid: int) -> dict[int, tuple[int, int]]:
@@ -49,15 +51,26 @@ def test_a_bad_priority_is_refused_naming_the_flag(text):
 
 
 @pytest.mark.parametrize("bad", [0, 100, 1.5, True, "20"])
-def test_apply_refuses_a_bad_priority_before_touching_a_thread(bad):
+def test_apply_refuses_a_bad_priority_before_touching_a_thread(bad, monkeypatch):
+    touched: list[tuple[int, int]] = []
+    monkeypatch.setattr(placement, "_fifo", lambda tid, p: touched.append((tid, p)))
     with pytest.raises(ConfigError, match="--rt-priority"):
         placement.apply_priority(bad)  # type: ignore[arg-type]
+    assert touched == []
 
 
 def test_the_probe_changes_nothing_in_the_caller():
-    before = os.sched_getscheduler(0)
+    before = {t: os.sched_getscheduler(t) for t in map(int, os.listdir("/proc/self/task"))}
     placement.priority_unavailable()
-    assert os.sched_getscheduler(0) == before
+    after = {t: os.sched_getscheduler(t) for t in before if Path(f"/proc/self/task/{t}").exists()}
+    assert after == {t: before[t] for t in after}
+
+
+def test_the_spin_keeps_its_cpu_under_the_normal_policy():
+    from teleop.loop.link import spin_pause
+
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test process
+    assert spin_pause() is not os.sched_yield
 
 
 def test_every_thread_and_every_later_thread_goes_under_fifo():
@@ -84,7 +97,7 @@ def test_every_thread_and_every_later_thread_goes_under_fifo():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     out = r.stdout.strip()
-    if CANNOT is not None:
+    if CANNOT[7] is not None:
         assert out.startswith("refused") and "\n" not in out and "real-time priority" in out
         return
     assert out.split() == [f"{os.SCHED_FIFO}:7"] * 3
@@ -133,7 +146,7 @@ def test_a_process_runs_every_thread_at_its_priority():
     SCHED_FIFO 10 while it runs; where this user may not, the command fails in one line."""
     args = [sys.executable, "-m", "teleop.cli", "link", "--rt-priority", "10",
             "--listen", f"tcp/127.0.0.1:{free_port()}"]  # fmt: skip
-    if CANNOT is not None:
+    if CANNOT[10] is not None:
         r = subprocess.run(args, capture_output=True, text=True, timeout=60)
         lines = r.stderr.strip().splitlines()
         assert r.returncode != 0 and len(lines) == 1 and "real-time priority" in lines[0]
@@ -178,3 +191,74 @@ def test_the_demo_plan_gives_the_plant_and_the_link_their_priorities(tmp_path):
     }  # fmt: skip
     assert all(flag_of(a) is None for a in off.values())
     assert on["operator"] == off["operator"]
+
+
+def test_the_link_s_spin_lets_a_thread_of_its_priority_run():
+    """Under SCHED_FIFO on one CPU, a thread of the same priority that wakes while the link's
+    loop polls the clock before a release (``wait_until`` with :func:`spin_pause`) runs at
+    once, not after the spin: ``time.sleep(0)`` would hold the CPU for all 20 ms of it."""
+    if placement.priority_unavailable(1) is not None:
+        pytest.skip("needs the right to run at real-time priority 1")
+    code = textwrap.dedent(
+        """
+        import os, threading, time
+        from teleop.clock import WallClock
+        from teleop.loop.link import spin_pause, wait_until
+        from teleop.transport.placement import apply_priority
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        apply_priority(1)
+        clock, woke = WallClock(), []
+        t0 = clock.now_s()
+        def sleeper():
+            time.sleep(0.001)
+            woke.append(clock.now_s() - t0)
+        th = threading.Thread(target=sleeper); th.start()
+        wait_until(clock, t0 + 0.02, spin_pause())  # the link's loop picks it so, at its start
+        th.join()
+        print(woke[0])
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert float(r.stdout) < 0.015  # woke during the 20-ms spin (~1 ms), not after it
+
+
+def test_the_demo_says_what_it_chose_and_why_not():
+    from teleop.demo.plan import placement_lines
+
+    def said(isolate, priority, cpus, why_not):
+        got = demo_placement(isolate, priority, REALTIME, cpus, why_not)
+        return placement_lines(isolate, priority, REALTIME, cpus, *got, why_not)
+
+    both = said(Isolation.AUTO, Priority.AUTO, TWO, None)
+    assert len(both) == 2 and "SCHED_FIFO 20 and 10" in both[0] and "CPU 1" in both[1]
+    (why,) = said(Isolation.AUTO, Priority.AUTO, TWO, NO)  # auto wanted both, could not
+    assert "not isolated on 2 CPUs" in why and NO in why and "--isolate on" in why
+    (forced,) = said(Isolation.OFF, Priority.ON, TWO, None)  # on, beside a sleeping loop
+    assert "preempt its ticks" in forced
+    assert said(Isolation.OFF, Priority.AUTO, TWO, None) == []  # nothing wanted, nothing said
+    assert said(Isolation.OFF, Priority.OFF, TWO, None) == []
+    (normal, isolated) = said(Isolation.ON, Priority.AUTO, TWO, NO)
+    assert "normal priority" in normal and NO in normal and "CPU 1" in isolated
+
+
+def test_an_isolated_control_thread_leaves_an_inherited_real_time_policy():
+    """``isolate_thread`` (the operator's ``--control-cpu``) puts the busy-waiting thread under
+    the normal policy even when the process was started under SCHED_FIFO; the others keep it."""
+    if CANNOT[7] is not None or len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs real-time priority 7 and 2 CPUs")
+    code = textwrap.dedent(
+        """
+        import os, threading
+        from teleop.transport.placement import apply_priority, isolate_thread
+        stop = threading.Event()
+        other = threading.Thread(target=stop.wait); other.start()
+        apply_priority(7)
+        isolate_thread(max(os.sched_getaffinity(0)))
+        print(os.sched_getscheduler(0), os.sched_getscheduler(other.native_id))
+        stop.set()
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == [str(os.SCHED_OTHER), str(os.SCHED_FIFO)]

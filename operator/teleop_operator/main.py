@@ -82,6 +82,11 @@ def run_command(args: argparse.Namespace) -> int:
 
     install_termination_handlers()
     config = config_from_args(args)
+    zenoh_config = zenoh_config_from_args(args)
+    if config.control_cpu is not None and zenoh_config.rt_priority is not None:
+        raise ConfigError("--rt-priority", zenoh_config.rt_priority,
+                          "cannot go with --control-cpu: Linux throttles a busy-waiting "
+                          "loop under SCHED_FIFO")  # fmt: skip
     check_writable(config.trace_path, "--trace")
     check_writable(config.stats_path, "--stats")
     s = config.scenario
@@ -100,11 +105,6 @@ def run_command(args: argparse.Namespace) -> int:
     clock = WallClock()
     end = "duration"
     error: BaseException | None = None
-    zenoh_config = zenoh_config_from_args(args)
-    if config.control_cpu is not None and zenoh_config.rt_priority is not None:
-        raise ConfigError("--rt-priority", zenoh_config.rt_priority,
-                          "cannot go with --control-cpu: Linux throttles a busy-waiting "
-                          "loop under SCHED_FIFO")  # fmt: skip
     with one_line_errors():
         session = open_session(zenoh_config)
     with session:

@@ -63,7 +63,6 @@ def main(args: argparse.Namespace) -> int:
     from teleop.trace import RunTrace
     from teleop.transport.placement import (
         allowed_cpus,
-        format_cpus,
         isolation,
         priority_unavailable,
     )
@@ -81,23 +80,19 @@ def main(args: argparse.Namespace) -> int:
     check_feasible(arm, traj)
     duration = run_duration_s(s, traj)
     clock = opts.clock
-    why_not_fifo = priority_unavailable() if clock is ClockMode.REALTIME else None
-    cpus, rt_priority = plan.placement(opts.isolate, opts.priority, clock, allowed_cpus(),
+    cpus_here = allowed_cpus()
+    realtime = clock is ClockMode.REALTIME
+    why_not_fifo = (
+        priority_unavailable(max(plan.RT_PRIORITIES.values()))
+        if realtime and opts.priority is not plan.Priority.OFF
+        else None
+    )
+    cpus, rt_priority = plan.placement(opts.isolate, opts.priority, clock, cpus_here,
                                        why_not_fifo)  # fmt: skip
-    if rt_priority:
-        prio = plan.RT_PRIORITIES
-        print(f"demo: the plant and the link run at real-time priority (SCHED_FIFO "
-              f"{prio['plant']} and {prio['link']}; --priority off to leave them to the "
-              "system)", file=sys.stderr)  # fmt: skip
-    elif why_not_fifo is not None and opts.priority is plan.Priority.AUTO:
-        print(f"demo: the plant and the link run at the normal priority: {why_not_fifo}",
-              file=sys.stderr)  # fmt: skip
+    for line in plan.placement_lines(opts.isolate, opts.priority, clock, cpus_here, cpus,
+                                     rt_priority, why_not_fifo):  # fmt: skip
+        print(f"demo: {line}", file=sys.stderr)
     split = None if cpus is None else isolation(cpus)
-    if split is not None:
-        others, control = split
-        print(f"demo: the operator's control loop on CPU {control}, every other thread on "
-              f"{format_cpus(others)} (--isolate off to let the system place them)",
-              file=sys.stderr)  # fmt: skip
     why_not = unavailable()
     limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not)
     if limit_us is not None:

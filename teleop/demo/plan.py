@@ -12,8 +12,10 @@ rules) and every endpoint is ``tls/``.
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 from teleop.clock import ClockMode
 from teleop.errors import ConfigError, TeleopError
@@ -76,7 +78,7 @@ class Priority(enum.StrEnum):
 
 #: The SCHED_FIFO priorities of a prioritized demo: the plant's physics first, then the link's
 #: releases; low in 1-99, below the kernel's own real-time threads.
-RT_PRIORITIES = {"plant": 20, "link": 10}
+RT_PRIORITIES: Mapping[str, int] = MappingProxyType({"plant": 20, "link": 10})
 
 
 AUTO = "auto"
@@ -103,13 +105,14 @@ def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None) -> int | N
 
 
 def isolated_cpus(
-    mode: Isolation, clock: ClockMode, cpus: frozenset[int], rt_priority: bool = False
+    mode: Isolation, clock: ClockMode, cpus: frozenset[int], can_prioritize: bool = False
 ) -> frozenset[int] | None:
     """The CPUs a demo splits (:attr:`DemoSettings.cpus`), or None for no placement;
-    ``rt_priority``: the plant and the link run at :data:`RT_PRIORITIES`."""
+    ``can_prioritize``: the plant and the link can run at :data:`RT_PRIORITIES`
+    (:func:`placement` decides both)."""
     if clock is not ClockMode.REALTIME or mode is Isolation.OFF:
         return None
-    needed = 2 if mode is Isolation.ON or rt_priority else AUTO_ISOLATION_CPUS
+    needed = 2 if mode is Isolation.ON or can_prioritize else AUTO_ISOLATION_CPUS
     return cpus if len(cpus) >= needed else None
 
 
@@ -145,6 +148,47 @@ def placement(
     can = realtime and priority is not Priority.OFF and why_not is None
     split = isolated_cpus(isolate, clock, cpus, can)
     return split, can and (split is not None or priority is Priority.ON)
+
+
+def placement_lines(
+    isolate: Isolation,
+    priority: Priority,
+    clock: ClockMode,
+    cpus: frozenset[int],
+    isolated: frozenset[int] | None,
+    rt_priority: bool,
+    why_not: str | None,
+) -> list[str]:
+    """What a demo says about :func:`placement`'s choice, one line each: where the control loop
+    runs, the priorities, and why not where ``auto`` wanted them and could not have them."""
+    lines = []
+    if rt_priority:
+        where = (
+            ""
+            if isolated is not None
+            else (
+                "; beside a control loop that is not isolated they preempt its ticks"
+                " (docs/performance.md)"
+            )
+        )
+        lines.append(f"the plant and the link run at real-time priority (SCHED_FIFO "
+                     f"{RT_PRIORITIES['plant']} and {RT_PRIORITIES['link']}; --priority off to "
+                     f"leave them to the system){where}")  # fmt: skip
+    elif clock is ClockMode.REALTIME and priority is Priority.AUTO and why_not is not None:
+        if isolated is not None:
+            lines.append(f"the plant and the link run at the normal priority: {why_not}")
+        elif isolate is Isolation.AUTO and len(cpus) >= 2:
+            lines.append(f"the control loop is not isolated on {len(cpus)} CPUs: the plant and "
+                         f"the link cannot run at real-time priority ({why_not}); --isolate on "
+                         "isolates it anyway")  # fmt: skip
+    if isolated is not None:
+        parts = isolation(isolated)
+        assert parts is not None
+        others, control = parts
+        lines.append(f"the operator's control loop on CPU {control}, every other thread on "
+                     f"{format_cpus(others)} (--isolate off to let the system place "
+                     "them)")  # fmt: skip
+    return lines
 
 
 @dataclass(frozen=True)

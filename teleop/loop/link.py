@@ -33,9 +33,11 @@ queued messages keep their release times; relative ramps start at that instant.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from array import array
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,7 +90,7 @@ SPIN_QUANTILE = 0.5
 the loop polling 0.17-0.19 ms before each release in the demo, 1.3 % of a core at 100 Hz more
 than the median does, for about 30 µs less lateness on average (docs/performance.md)."""
 YIELD_ABOVE_S = 1e-4
-"""While polling, yield the GIL only when more than this is left [s]."""
+"""While polling, yield (the GIL and the CPU) only when more than this is left [s]."""
 IDLE_WAIT_S = 0.05
 """Longest single wait [s] when nothing is queued: control requests are served this often."""
 TELEMETRY_BATCH = 32
@@ -594,11 +596,31 @@ class SpinMargin:
             self.s = min(SPIN_S, max(SPIN_MIN_S, q + SPIN_SAFETY_S))
 
 
-def wait_until(clock: Clock, t_s: float) -> None:
-    """Poll ``clock`` until ``t_s`` [s], yielding the GIL while more than YIELD_ABOVE_S is left."""
+def spin_pause() -> Callable[[], None]:
+    """What the calling thread does between two polls of a spin to let others run.
+
+    Under a real-time policy (the demo's ``--priority``): ``sched_yield``, which hands the CPU
+    to a runnable thread of the same priority; ``time.sleep(0)`` would keep it, and the link's
+    callback threads would wait for the whole spin. Under the normal policy: ``time.sleep(0)``,
+    which lets the GIL go but keeps the CPU (there a ``sched_yield`` can hand the CPU to a busy
+    task, the operator's tick for one, for a whole time slice). Both release the GIL.
+    """
+    policy = getattr(os, "sched_getscheduler", None)
+    if policy is not None and policy(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        return os.sched_yield
+    return _sleep0
+
+
+def _sleep0() -> None:
+    time.sleep(0)
+
+
+def wait_until(clock: Clock, t_s: float, pause: Callable[[], None] = _sleep0) -> None:
+    """Poll ``clock`` until ``t_s`` [s], calling ``pause`` (:func:`spin_pause`) while more than
+    YIELD_ABOVE_S is left."""
     while (remaining := t_s - clock.now_s()) > 0:
         if remaining > YIELD_ABOVE_S:
-            time.sleep(0)
+            pause()
 
 
 def run_realtime(node: LinkNode, queries: Queries) -> None:
@@ -614,7 +636,7 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
         BaseException: what an arrival raised (:attr:`LinkNode.failure`).
     """
     clock = node.clock
-    spin = SpinMargin()
+    spin, pause = SpinMargin(), spin_pause()
     tighten_timer_slack()
     while not node.stopped:
         node.wake.clear()
@@ -633,7 +655,7 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
             with node.lock:
                 nxt = node.next_release_s()
             if nxt is not None and nxt - clock.now_s() <= spin.s:
-                wait_until(clock, nxt)  # not holding the lock: arrivals go on meanwhile
+                wait_until(clock, nxt, pause)  # not holding the lock: arrivals go on meanwhile
                 with node.lock:
                     node.release_due()
             with node.lock:

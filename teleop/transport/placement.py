@@ -97,7 +97,8 @@ def apply_cpus(cpus: frozenset[int]) -> None:
 
 
 def isolate_thread(cpu: int, flag: str = "--control-cpu") -> frozenset[int]:
-    """Run the calling thread on ``cpu`` alone and every other thread of the process off it.
+    """Run the calling thread on ``cpu`` alone and every other thread of the process off it, the
+    calling thread under the normal scheduling policy (it is to busy-wait there).
 
     Threads started later by the calling thread get ``{cpu}`` too; those started by the others
     get the others' set.
@@ -120,7 +121,17 @@ def isolate_thread(cpu: int, flag: str = "--control-cpu") -> frozenset[int]:
         if tid != me:
             _set(tid, rest)
     _set(0, frozenset({cpu}))
+    _normal_policy()
     return rest
+
+
+def _normal_policy() -> None:
+    """Put the calling thread under the normal policy if it runs under a real-time one (one
+    inherited from whatever started the process): Linux throttles a busy-waiting real-time
+    thread (module docstring). Lowering a policy needs no privilege."""
+    get = getattr(os, "sched_getscheduler", None)
+    if get is not None and get(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def parse_priority(text: str, flag: str = "--rt-priority") -> int:
@@ -133,12 +144,13 @@ def parse_priority(text: str, flag: str = "--rt-priority") -> int:
         value = int(text)
     except ValueError:
         value = None
-    _check_priority(text if value is None else value, flag)
+    check_priority(text if value is None else value, flag)
     assert value is not None
     return value
 
 
-def _check_priority(value: object, flag: str = "--rt-priority") -> None:
+def check_priority(value: object, flag: str = "--rt-priority") -> None:
+    """Raise ConfigError naming ``flag`` unless ``value`` is a whole number in 1..99."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(flag, value, f"must be a whole number in {MIN_PRIORITY}..{MAX_PRIORITY}")
     if not MIN_PRIORITY <= value <= MAX_PRIORITY:
@@ -146,14 +158,17 @@ def _check_priority(value: object, flag: str = "--rt-priority") -> None:
 
 
 def _fifo(tid: int, priority: int) -> None:
+    if not hasattr(os, "sched_setscheduler"):
+        raise TeleopError(f"cannot run at real-time priority {priority}: this system has no "
+                          "SCHED_FIFO (Linux only)")  # fmt: skip
     try:
         os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
     except ProcessLookupError:  # the thread has ended meanwhile
         pass
     except OSError as exc:
         raise TeleopError(
-            f"cannot run at real-time priority {priority} (SCHED_FIFO): {exc.strerror}"
-            " (needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at least it)"
+            f"cannot run at real-time priority {priority} (SCHED_FIFO): {exc.strerror} (needs "
+            f"root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at least {priority})"
         ) from None
 
 
@@ -165,7 +180,7 @@ def apply_priority(priority: int) -> None:
         ConfigError: ``priority`` is not in 1..99.
         TeleopError: the system refused (one line).
     """
-    _check_priority(priority)
+    check_priority(priority)
     for tid in _threads():
         _fifo(tid, priority)
 
@@ -180,6 +195,8 @@ def priority_unavailable(priority: int = MAX_PRIORITY) -> str | None:
             _fifo(0, priority)
         except TeleopError as exc:
             why.append(str(exc).partition(": ")[2] or str(exc))
+        except Exception as exc:  # noqa: BLE001 - whatever it is, the answer is "cannot"
+            why.append(f"{type(exc).__name__}: {exc}")
 
     t = threading.Thread(target=attempt, name="priority-probe")
     t.start()
@@ -202,6 +219,7 @@ __all__ = [
     "allowed_cpus",
     "apply_cpus",
     "apply_priority",
+    "check_priority",
     "check_cpus",
     "format_cpus",
     "isolate_thread",

@@ -43,7 +43,13 @@ from teleop.transport.acl import (
     tls_settings,
 )
 from teleop.transport.base import Sample
-from teleop.transport.placement import apply_cpus, apply_priority, parse_cpus, parse_priority
+from teleop.transport.placement import (
+    apply_cpus,
+    apply_priority,
+    check_priority,
+    parse_cpus,
+    parse_priority,
+)
 from teleop.transport.wakeup import DEVICE as WAKEUP_DEVICE
 from teleop.transport.wakeup import limit_wakeup, parse_limit
 
@@ -185,6 +191,8 @@ class ZenohConfig:
     def __post_init__(self) -> None:
         if self.cpus is not None:
             object.__setattr__(self, "cpus", frozenset(self.cpus))
+        if self.rt_priority is not None:
+            check_priority(self.rt_priority)
         if self.mode not in ("peer", "client"):
             raise ConfigError("--mode", self.mode, "must be peer or client")
         for ep in (*(self.listen or ()), *self.connect):
