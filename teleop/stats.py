@@ -1,10 +1,14 @@
-"""The one summary of a sample of times that every report uses: count, median, p99, max."""
+"""The one summary of a sample of times that every report uses: count, median, p99, max; and
+how many samples a process keeps for it."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
 import numpy as np
+
+MAX_SAMPLES = 1 << 20
+"""Per-message samples a process keeps for its report (each list of them): ~3 h at 100 Hz."""
 
 
 def summary(values: Iterable[float], scale: float = 1.0) -> dict[str, float | int | None]:

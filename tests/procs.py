@@ -15,9 +15,13 @@ folder, and every process still running at the end of the block gets SIGINT, the
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+from ports import free_port
 
 from teleop.supervisor import Child, StopTimeoutError, Supervisor
 
@@ -64,3 +68,19 @@ def wait_until(predicate, timeout_s: float, poll_s: float = 0.02, what: str = "c
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(poll_s)
+
+
+def link_with(procs: Procs, flags: list[str], why_not: str | None, refusal: str) -> Proc | None:
+    """A real ``teleop link <flags>`` listening on a free port, started and up; or, where
+    ``why_not`` says this user may not do what ``flags`` ask, the check that the same command
+    fails at once in one line naming ``refusal`` (then None: nothing left to look at)."""
+    args = ["link", *flags, "--listen", f"tcp/127.0.0.1:{free_port()}"]
+    if why_not is not None:
+        r = subprocess.run([sys.executable, "-m", "teleop.cli", *args], capture_output=True,
+                           text=True, timeout=60)  # fmt: skip
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode != 0 and len(lines) == 1 and refusal in lines[0], r.stderr
+        return None
+    link = procs.start(*args)
+    wait_until(lambda: "listening on" in link.log_text(), 60, what="the link to start")
+    return link

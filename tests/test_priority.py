@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 from ports import free_port
-from procs import Procs, wait_until
+from procs import Procs, link_with
 
 from teleop.clock import ClockMode
 from teleop.demo.plan import RT_PRIORITIES, Isolation, Priority
@@ -144,16 +144,10 @@ def test_priority_on_where_it_cannot_is_one_line_and_lockstep_never_asks():
 def test_a_process_runs_every_thread_at_its_priority():
     """A real link with ``--rt-priority 10``: each of its threads, Zenoh's included, under
     SCHED_FIFO 10 while it runs; where this user may not, the command fails in one line."""
-    args = [sys.executable, "-m", "teleop.cli", "link", "--rt-priority", "10",
-            "--listen", f"tcp/127.0.0.1:{free_port()}"]  # fmt: skip
-    if CANNOT[10] is not None:
-        r = subprocess.run(args, capture_output=True, text=True, timeout=60)
-        lines = r.stderr.strip().splitlines()
-        assert r.returncode != 0 and len(lines) == 1 and "real-time priority" in lines[0]
-        return
     with Procs() as procs:
-        link = procs.start("link", *args[4:])
-        wait_until(lambda: "listening on" in link.log_text(), 60, what="the link to start")
+        link = link_with(procs, ["--rt-priority", "10"], CANNOT[10], "real-time priority")
+        if link is None:
+            return
         got = _policies(link.popen.pid)
         procs.stop(link)
     assert len(got) >= 4, got  # Python's thread and Zenoh's runtime threads

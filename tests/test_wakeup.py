@@ -9,13 +9,10 @@ from __future__ import annotations
 
 import os
 import struct
-import subprocess
-import sys
 import time
 
 import pytest
-from ports import free_port
-from procs import Procs, wait_until
+from procs import Procs, link_with
 
 from teleop.clock import ClockMode
 from teleop.demo.plan import wakeup_limit
@@ -70,17 +67,10 @@ def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime():
 def test_a_process_holds_its_request_while_it_runs():
     """A real link with ``--cpu-latency 0`` keeps the device open while it runs; where this
     user may not write the device, the same command fails in one line."""
-    args = [sys.executable, "-m", "teleop.cli", "link", "--cpu-latency", "0",
-            "--listen", f"tcp/127.0.0.1:{free_port()}"]  # fmt: skip
-    why_not = wakeup.unavailable()
-    if why_not is not None:
-        r = subprocess.run(args, capture_output=True, text=True, timeout=60)
-        lines = r.stderr.strip().splitlines()
-        assert r.returncode != 0 and len(lines) == 1 and "wake-up latency" in lines[0]
-        return
     with Procs() as procs:
-        link = procs.start("link", *args[4:])
-        wait_until(lambda: "listening on" in link.log_text(), 60, what="the link to start")
+        link = link_with(procs, ["--cpu-latency", "0"], wakeup.unavailable(), "wake-up latency")
+        if link is None:
+            return
         pid = link.popen.pid
 
         def holds() -> bool:

@@ -228,18 +228,20 @@ class Rk4Kernel:
         self._plan_jump = np.empty(size, dtype=np.int64)
         self._size = size
 
-    def _reserve(self, n: int) -> None:
-        """Make the plan buffers hold at least ``n`` segments (their contents are not kept)."""
+    def _reserve(self, plan):
+        """``plan`` as a sequence, the plan buffers grown to hold it (their contents are not
+        kept)."""
+        plan = plan if isinstance(plan, list | tuple) else list(plan)
         size = self._size
-        while size < n:
+        while size < len(plan):
             size *= 2
         if size != self._size:
             self._grow(size)
+        return plan
 
     def run(self, plan) -> None:
         """For each (u, h, n) of ``plan`` in turn, n steps of h under u, on the rows."""
-        plan = plan if isinstance(plan, list | tuple) else list(plan)
-        self._reserve(len(plan))
+        plan = self._reserve(plan)
         us, hs, ns = self._plan_u, self._plan_h, self._plan_n
         for k, (u, h, n) in enumerate(plan):
             us[k] = u
@@ -254,8 +256,7 @@ class Rk4Kernel:
         out = np.array(xs, dtype=float)
         if out.shape != (28,):
             raise ValueError(f"xs has shape {out.shape}, want (28,)")
-        plan = plan if isinstance(plan, list | tuple) else list(plan)
-        self._reserve(len(plan))
+        plan = self._reserve(plan)
         us, dus, jumps, hs, ns = (self._plan_u, self._plan_du, self._plan_jump, self._plan_h,
                                   self._plan_n)  # fmt: skip
         for k, (u, du, h, n) in enumerate(plan):

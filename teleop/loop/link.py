@@ -64,7 +64,7 @@ from teleop.messages import (
 )
 from teleop.settings.flags import flag
 from teleop.settings.link import apply_settings, settings_of, wire_settings
-from teleop.stats import summary
+from teleop.stats import MAX_SAMPLES, summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
 from teleop.transport.wakeup import tighten_timer_slack
@@ -72,8 +72,6 @@ from teleop.transport.wakeup import tighten_timer_slack
 COMMAND = "command"
 STATE = "state"
 
-MAX_SAMPLES = 1 << 20
-"""Per-message records kept per path (release errors, base delays): ~3 h at 100 Hz."""
 SPIN_S = 4e-4
 """Longest stretch before a release [s] spent polling the clock instead of in a timed wait, and
 the stretch until the loop has measured its waits (:class:`SpinMargin`): on the 2-vCPU test VM
@@ -242,9 +240,8 @@ class LinkNode:
         """Realtime, on a subscriber's callback thread: submit ``payload`` now, publish at once
         whatever is due (a message of a path with no delay), and set :attr:`wake` if the next
         release moved earlier than the one the loop waits for, or a new telemetry batch was
-        started. Nothing
-        is taken once :meth:`stop` has run; an exception is kept in :attr:`failure` for the loop
-        to raise, never lost in a thread.
+        started. Nothing is taken once :meth:`stop` has run; an exception is kept in
+        :attr:`failure` for the loop to raise, never lost in a thread.
         """
         try:
             with self.lock:

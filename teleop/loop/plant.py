@@ -44,7 +44,7 @@ from teleop.messages import (
 from teleop.robot.arm import NQ
 from teleop.settings.flags import flag
 from teleop.sim.plant import Arrival, Plant
-from teleop.stats import summary
+from teleop.stats import MAX_SAMPLES, summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
 
@@ -52,8 +52,6 @@ from teleop.transport.signals import shielded
 TIME_TOL_S = 1e-9
 #: Most commands taken from the inbox per physics step (the rest wait for the next step).
 MAX_DRAIN = 256
-#: Realtime: most per-state send delays kept for the report (~3 h at 100 Hz).
-MAX_SAMPLES = 1 << 20
 #: Capacity of the command inbox.
 INBOX_CAPACITY = 1024
 #: Longest single wait of a lockstep loop before it serves queries again, in [s].

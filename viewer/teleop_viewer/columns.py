@@ -36,6 +36,16 @@ class _TimedRows:
     """
 
     def __init__(self, entities: Sequence[str], capacity: int, fields: list[pa.Field]) -> None:
+        """Preallocate the time columns (a subclass preallocates its values).
+
+        Args:
+            entities: Entity paths (at least one).
+            capacity: Rows to hold before a flush is needed, >= 1.
+            fields: The value columns' Arrow fields, in schema order.
+
+        Raises:
+            ValueError: if ``entities`` is empty or ``capacity`` < 1.
+        """
         if not entities:
             raise ValueError(f"{type(self).__name__} needs at least one entity")
         if not capacity >= 1:
@@ -105,15 +115,7 @@ class ScalarColumns(_TimedRows):
     """
 
     def __init__(self, entities: Sequence[str], capacity: int = 256) -> None:
-        """Preallocate the buffer.
-
-        Args:
-            entities: Entity paths (at least one).
-            capacity: Rows to hold before a flush is needed, >= 1.
-
-        Raises:
-            ValueError: if ``entities`` is empty or ``capacity`` < 1.
-        """
+        """One scalar column per entity (arguments and errors: :class:`_TimedRows`)."""
         super().__init__(entities, capacity, [scalar_field(e) for e in entities])
         self._block = np.empty((self.capacity, len(self.entities)))
 
@@ -150,15 +152,8 @@ class PoseColumns(_TimedRows):
     """
 
     def __init__(self, entities: Sequence[str], capacity: int = 64) -> None:
-        """Preallocate the buffer.
-
-        Args:
-            entities: Entity paths (at least one).
-            capacity: Rows to hold before a flush is needed, >= 1.
-
-        Raises:
-            ValueError: if ``entities`` is empty or ``capacity`` < 1.
-        """
+        """A translation and a rotation column per entity (arguments and errors:
+        :class:`_TimedRows`)."""
         super().__init__(entities, capacity, [f for e in entities for f in pose_fields(e)])
         m = len(self.entities)
         self._translations = np.empty((m, self.capacity, 3))
