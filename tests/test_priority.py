@@ -190,7 +190,9 @@ def test_the_demo_plan_gives_the_plant_and_the_link_their_priorities(tmp_path):
 def test_the_link_s_spin_lets_a_thread_of_its_priority_run():
     """Under SCHED_FIFO on one CPU, a thread of the same priority that wakes while the link's
     loop polls the clock before a release (``wait_until`` with :func:`spin_pause`) runs at
-    once, not after the spin: ``time.sleep(0)`` would hold the CPU for all 20 ms of it."""
+    once, not after the spin: ``time.sleep(0)`` would hold the CPU for all 6 ms of it. (Short:
+    while it spins, nothing of a lower priority runs on that CPU, other tests' processes
+    included.)"""
     if placement.priority_unavailable(1) is not None:
         pytest.skip("needs the right to run at real-time priority 1")
     code = textwrap.dedent(
@@ -207,14 +209,14 @@ def test_the_link_s_spin_lets_a_thread_of_its_priority_run():
             time.sleep(0.001)
             woke.append(clock.now_s() - t0)
         th = threading.Thread(target=sleeper); th.start()
-        wait_until(clock, t0 + 0.02, spin_pause())  # the link's loop picks it so, at its start
+        wait_until(clock, t0 + 0.006, spin_pause())  # the link's loop picks it so, at its start
         th.join()
         print(woke[0])
         """
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert float(r.stdout) < 0.015  # woke during the 20-ms spin (~1 ms), not after it
+    assert float(r.stdout) < 0.004  # woke during the 6-ms spin (~1 ms), not after it
 
 
 def test_the_demo_says_what_it_chose_and_why_not():
