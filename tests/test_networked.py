@@ -93,10 +93,14 @@ def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     # --isolate off: with the suite's other workers on the same 2 cores, an isolated demo (one
     # CPU busy-waiting, the plant and the link ahead of everything on the other) would starve
     # their processes; isolation has its own test (tests/test_placement.py)
-    out = demo(tmp_path, "paper-under", "--no-figures", "--isolate", "off")  # figures: test_figures
+    # --allow-hold: under that load the plant's gate may hold the arm for a while (fresh-clone
+    # runs have seen 15-17 % of the run), which is the gate doing its job; the verdict here is
+    # convergence and tracking, with holds bounded below.
+    out = demo(tmp_path, "paper-under", "--no-figures", "--isolate", "off", "--allow-hold")
     assert out.returncode == 0, out.stderr + out.stdout
     run_dir = tmp_path / "paper-under-realtime"
     m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["hold_share"] <= 0.3, m["hold_share"]
     d_eff = m["delay_realized_mean_s"]
     assert d_eff is not None and abs(d_eff - 0.9) < 0.005
     assert m["delay_true_s"] == 0.9  # the link's base delay, joined by seq
