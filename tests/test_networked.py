@@ -88,18 +88,25 @@ def test_a_lockstep_demo_writes_the_time_series_of_teleop_experiment(tmp_path):
 
 
 def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
+    from teleop.demo.plan import RT_PRIORITIES
     from teleop.recording.readback import entity_paths, has_blueprint, scalar_series
+    from teleop.transport.placement import priority_unavailable
 
-    # --isolate off: with the suite's other workers on the same 2 cores, an isolated demo (one
-    # CPU busy-waiting, the plant and the link ahead of everything on the other) would starve
-    # their processes; isolation has its own test (tests/test_placement.py)
-    # --allow-hold: under that load the plant's gate may hold the arm for a while (fresh-clone
-    # runs have seen 15-17 % of the run), which is the gate doing its job; the verdict here is
-    # convergence and tracking, with holds bounded below.
-    out = demo(tmp_path, "paper-under", "--no-figures", "--isolate", "off", "--allow-hold")
+    # Beside the suite's other workers on the same 2 cores, an ordinary-priority plant falls
+    # behind its physics and its gate holds the arm (fresh-clone runs: 15-22 % of the run, D̂
+    # then 58 ms off once). So the plant and the link run at real-time priority where this user
+    # may (they sleep between messages: the other workers lose little), and the control loop is
+    # not isolated (a busy-waiting CPU would starve the other workers; isolation has its own
+    # test, tests/test_placement.py). --allow-hold: the gate may still hold a little, which is
+    # the gate doing its job; the verdict is convergence and tracking, with holds bounded.
+    may = priority_unavailable(max(RT_PRIORITIES.values())) is None
+    out = demo(tmp_path, "paper-under", "--no-figures", "--isolate", "off", "--allow-hold",
+               "--priority", "on" if may else "off")  # fmt: skip
     assert out.returncode == 0, out.stderr + out.stdout
     run_dir = tmp_path / "paper-under-realtime"
     m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["rt_priority"] == (dict(RT_PRIORITIES) if may else None)
+    assert m["control_cpu"] is None
     assert m["hold_share"] <= 0.3, m["hold_share"]
     d_eff = m["delay_realized_mean_s"]
     assert d_eff is not None and abs(d_eff - 0.9) < 0.005
