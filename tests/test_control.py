@@ -244,3 +244,71 @@ def test_controller_config_validation():
         EstimatorConfig(gradient="newton")
     with pytest.raises(ConfigError, match="d_max_s"):
         EstimatorConfig(d_min_s=1.0, d_max_s=0.5)
+
+
+def _estimates(arm, q0, lags, gradient="identity"):
+    """D̂ after each of len(lags) ticks of an adaptive controller fed a wobbling arm, each tick's
+    state measured ``lags[k]`` before it (None: no instant passed); the commands; the
+    controller."""
+    cfg = ControllerConfig(rate_hz=1 / PERIOD, initial_estimate_s=0.3,
+                           estimator=EstimatorConfig(gradient=gradient))  # fmt: skip
+    ctrl = DelayAdaptiveController(arm, pick_and_place(), cfg, gravity_hold(arm, q0))
+    d_hat, sent = [], []
+    for k, age in enumerate(lags):
+        q = q0 + 0.05 * np.sin(k / 7 + np.arange(7))
+        x = np.concatenate((q, 0.35 * np.cos(k / 7 + np.arange(7))))
+        t = k * PERIOD
+        out = ctrl.compute(t, x) if age is None else ctrl.compute(t, x, measured_at_s=t - age)
+        ctrl.commit(k * PERIOD, out.tau_sent)
+        d_hat.append(ctrl.delay_estimate_s)
+        sent.append(out.tau_sent)
+    return np.array(d_hat), np.array(sent), ctrl
+
+
+@pytest.mark.parametrize("gradient", ["identity", "exact"])
+def test_states_measured_at_their_ticks_are_the_paper_law_bit_for_bit(arm, q0, gradient):
+    """measured_at_s = t_s on every tick is the law without it, bit for bit."""
+    plain, sent, _ = _estimates(arm, q0, [None] * 60, gradient)
+    assert len(set(plain)) > 20  # D̂ moves on this arm
+    same, same_sent, _ = _estimates(arm, q0, [0.0] * 60, gradient)
+    assert np.array_equal(same, plain) and np.array_equal(same_sent, sent)
+
+
+def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, q0):
+    """A state measured 30 ms before its tick: the prediction runs from then, under U(s − D̂),
+    and the tick reports D̂ + 30 ms; the same state again on the next tick (40 ms old) takes no
+    step of D̂. An instant after the tick, or too long before it, is refused."""
+    from teleop.control.controller import MAX_MEASUREMENT_LAG_S
+
+    cfg = ControllerConfig(rate_hz=1 / PERIOD, initial_estimate_s=0.3)
+    ctrl = DelayAdaptiveController(arm, pick_and_place(), cfg, gravity_hold(arm, q0))
+    xs = [np.concatenate((q0 + 0.05 * np.sin(k / 7 + np.arange(7)),
+                          0.35 * np.cos(k / 7 + np.arange(7)))) for k in range(60)]  # fmt: skip
+    for k in range(50):
+        ctrl.commit(k * PERIOD, ctrl.compute(k * PERIOD, xs[k]).tau_sent)
+    d_hat = ctrl.delay_estimate_s
+    t_m = 47 * PERIOD
+    for k in (50, 51):  # the state measured at tick 47, twice
+        t = k * PERIOD
+        out = ctrl.compute(t, xs[47], measured_at_s=t_m)
+        expect = predict(arm, xs[47], t_m, d_hat + t - t_m, ctrl.history, 0.01, shift_s=d_hat)
+        np.testing.assert_array_equal(out.x_pred, expect)
+        assert out.delay_estimate_s == pytest.approx(d_hat + t - t_m, abs=1e-12)
+        if k == 51:
+            assert ctrl.delay_estimate_s == d_hat  # no new measurement, no step
+        d_hat = ctrl.delay_estimate_s
+        ctrl.commit(t, out.tau_sent)
+    for bad in (0.53, 0.52 - MAX_MEASUREMENT_LAG_S - 0.01, float("nan")):
+        with pytest.raises(ValueError, match="measurement time"):
+            ctrl.compute(0.52, xs[50], measured_at_s=bad)
+
+
+def test_predicting_from_an_earlier_measurement_matches_the_plant(arm, q0):
+    """(18) from a state measured ``lag`` before t: X(t + D) from X(t − lag) under U(s − D)
+    equals the arm integrated with the commands delayed by D."""
+    h = wavy_history(arm, q0)
+    d, t, lag = 0.437, 0.8, 0.035
+    x = np.concatenate((q0, np.zeros(7)))
+    pred = predict(arm, x, t - lag, d + lag, h, 0.001, shift_s=d)
+    np.testing.assert_allclose(pred, fine_reference(arm, x, t - lag, t + d, d, h), atol=1e-4)
+    assert np.linalg.norm(pred - predict(arm, x, t - lag, d + lag, h, 0.001)) > 1e-3

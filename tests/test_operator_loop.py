@@ -458,3 +458,77 @@ def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):
     assert stats.hold_ticks == 20
     assert abs(stats.ticks - 0.5 * RATE_HZ) <= 1  # its 0.5 s from the first state not held
     assert bench.new_commands()[0].state_seq == 20
+
+
+@pytest.mark.parametrize("clock", [ClockMode.REALTIME, ClockMode.LOCKSTEP])
+def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, clock):
+    """The state path stalls for 30 ms at tick 40, then runs 30 ms late until tick 50: ticks
+    40..42 get no new state, 43..49 the state of 3 ticks before, 50 on their own again. Each
+    state is taken as measured at its stamp, in either clock: a tick reports D̂ plus its state's
+    age beyond the least (10, 20, 30 ms, ..., 0) and records q_R at the measurement; a tick
+    without a new state takes no step. Until tick 40 the run is its twin's, whose states are
+    never late."""
+    config = OperatorLoopConfig(duration_s=3.0, clock=clock)
+    held, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
+    for k in range(70):
+        feed(twin, k, (joint_state(k, wobble(k)),), clock)
+        j = k if k < 40 or k >= 50 else k - 3  # the newest state that reached tick k
+        states = () if 40 <= k < 43 else (joint_state(j, wobble(j)),)
+        before = held.node.controller.delay_estimate_s if held.node.controller else None
+        feed(held, k, states, clock)
+        d_hat = held.node.controller.delay_estimate_s
+        lag = (k - 39 if k < 43 else k - j) / RATE_HZ if 40 <= k < 50 else 0.0
+        assert held.node._delay_estimate_s == pytest.approx(d_hat + lag, abs=1e-12), k
+        if 40 <= k < 43:
+            assert d_hat == before, k  # the same measurement: no step
+        if k < 40:
+            assert d_hat == twin.node.controller.delay_estimate_s
+    assert len({twin.node.controller.delay_estimate_s, config.controller.initial_estimate_s}) > 1
+    # each row's q_R is the reference at its state's measurement instant
+    trace, ref = held.node.recorder.trace(), held.node.reference
+    for k, lag in ((30, 0), (41, 2), (45, 3), (60, 0)):
+        row = int(np.argmin(np.abs(trace.t_s - k / RATE_HZ)))
+        np.testing.assert_array_equal(trace.q_ref[row], ref.derivative((k - lag) / RATE_HZ, 0))
+
+
+class _Recording:
+    """A user's controller (not the built-in class): holds gravity, records what it is given."""
+
+    delay_estimate_s = 0.0
+
+    def __init__(self, arm) -> None:
+        self.arm, self.calls = arm, []
+
+    def compute(self, t_s, x, *, measured_at_s=None):
+        from teleop.control.interface import ControlOutput
+
+        self.calls.append((t_s, measured_at_s))
+        tau = self.arm.gravity(np.asarray(x[:7]))
+        return ControlOutput(tau, tau, 0.0, 0.0, np.asarray(x, float))
+
+    def commit(self, sent_at_s, tau_sent) -> None:
+        pass
+
+
+class _Plain(_Recording):
+    def compute(self, t_s, x):
+        return super().compute(t_s, x, measured_at_s="not given")
+
+
+def test_a_users_class_gets_the_measurement_instant_if_it_asks(arm):
+    """A class whose ``compute`` takes ``measured_at_s`` gets the state's instant (the tick's
+    for a fresh state, earlier for a held-up one); one without it is called with (t, x)."""
+    config = OperatorLoopConfig(duration_s=3.0, clock=ClockMode.LOCKSTEP)
+    for cls in (_Recording, _Plain):
+        bench = Bench(arm, pick_and_place(), config)
+        bench.node.controller = ctrl = cls(arm)
+        for k in range(12):
+            j = k if k < 5 else k - 2  # from tick 5 on, the state of 2 ticks before
+            bench.batch(k, (joint_state(j, wobble(j)),) if k not in (5, 6) else ())
+        if cls is _Plain:
+            assert {m for _, m in ctrl.calls} == {"not given"}
+            continue
+        t, m = np.array(ctrl.calls, dtype=float).T
+        np.testing.assert_allclose(m[:5], t[:5])
+        lags = [1, 2, 2, 2, 2, 2, 2]  # ticks 5, 6 hold state 4; then 2 ticks late
+        np.testing.assert_allclose(t[5:] - m[5:], np.array(lags) / RATE_HZ, atol=1e-12)

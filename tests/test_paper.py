@@ -100,3 +100,31 @@ def test_paper_runs_are_bit_identical_to_the_previous_implementation(paper_run, 
     table = np.ascontiguousarray(paper_run(preset_name, index).trace.as_table()[:, :-1])
     digest = hashlib.sha256(table.tobytes()).hexdigest()
     assert digest == REFERENCE_SHA256[(preset_name, index)], (preset_name, index, table.shape)
+
+
+@pytest.mark.parametrize(("preset_name", "truth"), [("paper-under", 0.9), ("paper-over", 0.4)])
+def test_a_jittery_state_path_does_not_run_the_estimate_away(arm, preset_name, truth):
+    """The paper's runs with each measurement delayed by max(0, N(0, 40 ms)): the states are
+    taken at their measurement instants, so D̂ still settles on the command path's delay (the
+    state path's least delay is 0) and the arm tracks. (Taken as measured at their ticks, D̂
+    ran to 1.78 s in paper-under and 1.94 s in paper-over here, and both diverged.)"""
+    from dataclasses import replace
+
+    from teleop.experiment.in_process import run
+    from teleop.experiment.scenario import preset
+    from teleop.link.config import LinkConfig
+    from teleop.link.jitter import NormalJitter
+    from teleop.trajectory import pick_and_place
+
+    s = replace(preset(preset_name)[0], state_link=LinkConfig(jitter=NormalJitter(0.04)))
+    r = run(arm, s, pick_and_place())
+    m = metrics_of(arm, r)
+    assert not m["diverged"]
+    assert m["rms_error_last3s_rad"] <= 0.02
+    # A tick reports D̂ plus its state's delay beyond the least; half the states are not
+    # delayed at all (the jitter is clamped at 0), so over the last second the least is D̂.
+    last = r.trace.t_s >= r.trace.t_s[-1] - 1.0
+    estimate = r.trace.delay_estimate_s[last]
+    assert abs(estimate.min() - truth) <= 0.005
+    assert 0.01 <= np.mean(estimate - estimate.min()) <= 0.1  # the states' own delays
+

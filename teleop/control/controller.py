@@ -12,6 +12,18 @@ Each tick at time t, given the measured X(t):
 The class owns the controller's state (the history of sent commands and of measured states,
 and D̂); the math lives in the pure functions it calls. No I/O, no clock: time is an argument.
 
+Measurement instants. The paper measures X(t) at t. Over a network the state a tick holds was
+measured some time before, and that time varies (a jittery state path, a stalled link or
+plant). Taken as measured at the tick, a held-up state makes the arm look as if it had not
+answered its commands yet: the replay's step pushes D̂ up, and repeated, D̂ runs to its bound.
+So the loop says when each state was measured (``compute(..., measured_at_s=t_m)``, t_m ≤ t, on
+the tick clock: :mod:`teleop.loop.operator` derives it from the plant's stamp). The state enters
+the state history at t_m, the replay ends there, and the prediction runs from t_m to t + D̂ (the
+inputs U(s − D̂) over [t_m, t + D̂]). A state measured no later than the last one (a tick with
+no new state) takes no step: its replay would repeat the last one. The tick's
+``delay_estimate_s`` is D̂ + (t − t_m), the delay its prediction covers from the measurement.
+t_m = t (the default) is the paper's law, bit for bit (docs/numerics.md).
+
 ``--controller`` chooses it (adaptive, fixed, none) or a user's class (``MODULE:CLASS``, see
 :mod:`teleop.control.interface`); :func:`controller_class` is the class a config runs.
 """
@@ -46,6 +58,11 @@ from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
 from teleop.settings.flags import flag
 from teleop.trajectory import JointTrajectory
+
+MAX_MEASUREMENT_LAG_S = 2.0
+"""The longest a state may have been measured before its tick, in [s] (``measured_at_s``): the
+input and state histories reach this much further back, for the prediction and the replay from
+a state that old."""
 
 
 class ControllerMode(enum.StrEnum):
@@ -227,13 +244,15 @@ class DelayAdaptiveController:
         self.trajectory = trajectory
         self.config = config
         est = config.estimator
-        keep = est.d_max_s + est.beta_s + (est.fd_step_s or config.period_s) + 2 * config.period_s
+        keep = (est.d_max_s + est.beta_s + (est.fd_step_s or config.period_s)
+                + 2 * config.period_s + MAX_MEASUREMENT_LAG_S)  # fmt: skip
         self.history = HeldInputHistory(initial_u, keep_s=keep)
-        self._state_t: list[float] = []
+        self._state_t: list[float] = []  # the measurement times (the module's text)
         self._state_x: list[np.ndarray] = []
         self._keep_s = keep
         self.delay_estimate_s = float(config.initial_estimate_s)
-        self._last_t: float | None = None
+        self._last_t: float | None = None  # the tick time of the last call
+        self._last_m: float | None = None  # the measurement time of the last new state
 
     def _remember_state(self, t_s: float, x: np.ndarray) -> None:
         self._state_t.append(t_s)
@@ -242,11 +261,11 @@ class DelayAdaptiveController:
             del self._state_t[:128]
             del self._state_x[:128]
 
-    def _adapt(self, t_s: float, x: np.ndarray) -> float:
-        """One step of (33)-(34); returns the replay error |X_P − X(t)|."""
+    def _adapt(self, t_m: float, x: np.ndarray) -> float:
+        """One step of (33)-(34) on the state measured at ``t_m``; returns |X_P − X(t_m)|."""
         cfg, est = self.config, self.config.estimator
         # X(t − β): the stored sample closest to t − β at or after it (β_eff ≤ β early on).
-        i = bisect_left(self._state_t, t_s - est.beta_s - 1e-9)
+        i = bisect_left(self._state_t, t_m - est.beta_s - 1e-9)
         if i >= len(self._state_t) - 1:
             return 0.0
         t0, x0 = self._state_t[i], self._state_x[i]
@@ -254,20 +273,22 @@ class DelayAdaptiveController:
             self.arm,
             x0,
             t0,
-            t_s,
+            t_m,
             self.delay_estimate_s,
             self.history,
             est,
             est.fd_step_s or cfg.period_s,
         )
         rho = normalized_gradient_step(res.x_end, x, res.sensitivity)
-        dt = cfg.period_s if self._last_t is None else t_s - self._last_t
+        dt = cfg.period_s if self._last_m is None else t_m - self._last_m
         self.delay_estimate_s = project_update(
             self.delay_estimate_s, rho, est.gamma, dt, est.d_min_s, est.d_max_s
         )
         return float(np.linalg.norm(res.x_end - x))
 
-    def compute(self, t_s: float, x: np.ndarray, *, adapt: bool = True) -> ControlOutput:
+    def compute(
+        self, t_s: float, x: np.ndarray, *, adapt: bool = True, measured_at_s: float | None = None
+    ) -> ControlOutput:
         """The command for time ``t_s`` from the measured state ``x`` = [q, q̇] (14,).
 
         Updates D̂ and the state history; the command enters the input history only with
@@ -278,27 +299,47 @@ class DelayAdaptiveController:
             x: The measured state [q, q̇], (14,).
             adapt: False: no step of (33)-(34) on this tick, whatever the mode (D̂ stays as it
                 is, the prediction error is 0); the state is still remembered and the
-                adaptation's clock moves to ``t_s``, so the next adaptive step spans one period,
-                not the pause. For ticks whose command the plant would not apply (it holds:
-                :class:`~teleop.loop.operator.OperatorNode`). True (the default) is the
-                paper's law, bit for bit.
+                adaptation's clock moves to its measurement, so the next adaptive step spans
+                one period, not the pause. For ticks whose command the plant would not apply
+                (it holds: :class:`~teleop.loop.operator.OperatorNode`). True (the default) is
+                the paper's law, bit for bit.
+            measured_at_s: When ``x`` was measured, on the tick clock, in [s]: at most
+                ``t_s`` and at most :data:`MAX_MEASUREMENT_LAG_S` before it; None: at
+                ``t_s`` (the module's text).
+
+        Returns:
+            The output; its ``delay_estimate_s`` is D̂ + (t − t_m), the delay the prediction
+            covers from the measurement (0 without prediction).
         """
         cfg = self.config
         x = np.array(x, dtype=float)
         if self._last_t is not None and not t_s > self._last_t:
             raise ValueError(f"tick time {t_s} does not follow {self._last_t}")
-        self._remember_state(t_s, x)
+        t_m = t_s if measured_at_s is None else float(measured_at_s)
+        if not t_s - MAX_MEASUREMENT_LAG_S - 1e-9 <= t_m <= t_s:  # (1e-9: the caller's rounding)
+            raise ValueError(
+                f"measurement time {t_m} is not within {MAX_MEASUREMENT_LAG_S:g} s before the "
+                f"tick time {t_s}"
+            )
+        new = self._last_m is None or t_m > self._last_m + 1e-9
         err = 0.0
-        if self.adapts and adapt:
-            err = self._adapt(t_s, x)
+        if new:
+            self._remember_state(t_m, x)
+            if self.adapts and adapt:
+                err = self._adapt(t_m, x)
+            self._last_m = t_m
         self._last_t = t_s
         horizon = self.delay_estimate_s if self.predicts else 0.0
-        x_pred = predict(self.arm, x, t_s, horizon, self.history, cfg.predictor_max_step_s)
+        # X(t + D̂) from X(t_m): under the inputs U(s − D̂) over [t_m, t + D̂]
+        start = t_m if self.predicts else t_s
+        covered = horizon + (t_s - start)
+        x_pred = predict(self.arm, x, start, covered, self.history, cfg.predictor_max_step_s,
+                         shift_s=horizon)  # fmt: skip
         q_r, qd_r, qdd_r = self.trajectory.sample(t_s + horizon)
         tau = kappa(self.arm, x_pred, q_r, qd_r, qdd_r, cfg.k1, cfg.k2)
         lim = self.arm.effort_limit_Nm
         sent = np.clip(tau, -lim, lim) if np.all(np.isfinite(tau)) else self.history.value(t_s)
-        return ControlOutput(tau, sent, horizon, err, x_pred)
+        return ControlOutput(tau, sent, covered, err, x_pred)
 
     def commit(self, sent_at_s: float, tau_sent: np.ndarray) -> None:
         """Record that ``tau_sent`` left for the plant at ``sent_at_s`` (≥ the tick's time).

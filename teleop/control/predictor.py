@@ -16,6 +16,7 @@ def predict(
     horizon_s: float,
     history: HeldInputHistory,
     max_step_s: float,
+    shift_s: float | None = None,
 ) -> np.ndarray:
     """Predict the state ``horizon_s`` ahead, eq. (18).
 
@@ -32,9 +33,14 @@ def predict(
         horizon_s: The prediction horizon D̂ ≥ 0, in [s].
         history: Commands sent before t.
         max_step_s: Longest RK4 step, in [s].
+        shift_s: The delay of the inputs, U(s − ``shift_s``); None: ``horizon_s``. Less than
+            the horizon for a state measured before the tick: from its measurement at t to
+            the tick's t + D̂ (horizon D̂ + its lag) under U(s − D̂)
+            (:mod:`teleop.control.controller`).
 
     Returns:
         X(t + D̂), (14,); ``x`` itself when D̂ = 0.
     """
-    segments = history.segments(t_s, t_s + horizon_s, horizon_s)
+    shift = horizon_s if shift_s is None else shift_s
+    segments = history.segments(t_s, t_s + horizon_s, shift)
     return integrate_held(arm, np.array(x, dtype=float), segments, max_step_s)

@@ -14,6 +14,18 @@ and ticks the controller on it (the paper's
   first state; the command is committed at its true send time, after the compute time, so the
   held-input history holds true send times.
 
+Measurement instants: the plant stamps each state with its own clock, so the operator knows a
+state's age at a tick (the tick time minus the stamp) up to the offset between the two clocks.
+:meth:`OperatorNode.measured_at` takes the least age seen since the controller (re)started as
+the loop's constant part (it is in D̂, as the paper's model has it) and places a state older
+than that at t_m = t − its excess age, at most
+:data:`~teleop.control.controller.MAX_MEASUREMENT_LAG_S` (an older one raises the least). The
+built-in controller gets t_m (``compute(..., measured_at_s=t_m)``) and predicts and replays
+from it (:mod:`teleop.control.controller`); the tick's trace row and telemetry then carry q_R
+at t_m, the reference the measured state answers to. Without a state-path impairment every age
+in lockstep is the least one: t_m = t and the run is the paper's, bit for bit. A user's class
+whose ``compute`` does not take ``measured_at_s`` gets the state as measured at the tick.
+
 Each tick's :class:`~teleop.control.interface.ControlOutput` is checked before it is sent (a
 user's class that returns a wrong shape or a non-finite command is a one-line error, not a
 garbled message). A tick misses its deadline when its compute time exceeds the command period.
@@ -41,7 +53,8 @@ which reach the arm D̂ later, find it where the prediction says), then a C5 ble
 reference, long enough that the blend's own speed stays under a quarter of each joint's URDF
 velocity limit and never shorter than ``go_to_start_s``; then the reference itself. The tick
 time runs on (no time shift): the part of the reference missed meanwhile is not replayed. The
-trace's and the telemetry's ``q_ref`` is the reference tracked (the re-entry one while it lasts).
+trace's and the telemetry's ``q_ref`` is the reference tracked (the re-entry one while it lasts),
+at the state's measurement instant (above).
 ``reentries`` counts the re-entries and ``reentry_times_s`` lists their tick times. A plant
 restarted under a running operator (its states start again at ``seq`` 0, in INIT:
 :func:`plant_restarted`) is followed the same way: its states are taken, ``plant_restarts``
@@ -69,6 +82,7 @@ import numpy as np
 
 from teleop.clock import Clock, ClockMode
 from teleop.control.controller import (
+    MAX_MEASUREMENT_LAG_S,
     ControllerConfig,
     DelayAdaptiveController,
     controller_class,
@@ -256,6 +270,7 @@ class OperatorNode:
         self._last_tick_s: float | None = None  # realtime: the time of the last tick
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
+        self._least_age_s = np.inf  # the least state age since the controller (re)started
 
     @property
     def plant_holds(self) -> bool:
@@ -380,18 +395,27 @@ class OperatorNode:
             cls = controller_class(cfg)
             self.controller = cls(self.arm, self.reference, cfg, gravity_hold(self.arm, state.q))
             self._hold_seen = False
+            self._least_age_s = np.inf
         x = np.concatenate((state.q, state.qd))
         c0 = self.stopwatch()
-        out = self._compute(t_s, x, adapt=adapt)
+        out, ref_t = self._compute(t_s, x, adapt, state)
         cpu = self.stopwatch() - c0
         self._last_tick_s = t_s
         check_output(out, cfg.label)
-        sent_at = self._send(t_s, state, out, cpu, sent_at_s)
+        sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t)
         self.controller.commit(sent_at, out.tau_sent)
 
+    def measured_at(self, t_s: float, state: JointState) -> float:
+        """When ``state`` was measured, on the tick clock: ``t_s`` minus its age beyond the least
+        age seen since the controller (re)started (the module's text)."""
+        age = t_s - state.t_s
+        self._least_age_s = max(min(self._least_age_s, age), age - MAX_MEASUREMENT_LAG_S)
+        return t_s - (age - self._least_age_s)
+
     def _send(self, t_s: float, state: JointState, out: ControlOutput, cpu: float,
-              sent_at_s: Callable[[], float] | float) -> float:  # fmt: skip
-        """Publish the tick's command and telemetry, record its row; returns the send time."""
+              sent_at_s: Callable[[], float] | float, ref_t_s: float) -> float:  # fmt: skip
+        """Publish the tick's command and telemetry, record its row (q_R at ``ref_t_s``, the
+        instant the controller took the state as measured at); returns the send time."""
         sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
         wall_s = self.clock.wall_s()
         seq = self._seq
@@ -403,7 +427,7 @@ class OperatorNode:
         stats = self.stats
         if cpu > self.config.controller.period_s:
             stats.deadline_misses += 1
-        q_ref = self.reference.derivative(t_s, 0)
+        q_ref = self.reference.derivative(ref_t_s, 0)
         tau_cmd = np.nan_to_num(out.tau_cmd, nan=0.0, posinf=0.0, neginf=0.0)
         self._telemetry(t_s, wall_s, out.delay_estimate_s, out.prediction_error, cpu, q_ref,
                         tau_cmd, state.seq)  # fmt: skip
@@ -432,14 +456,25 @@ class OperatorNode:
         restart = replace(cfg, initial_estimate_s=d_hat)
         cls = controller_class(restart)
         self.controller = cls(self.arm, self.reference, restart, gravity_hold(self.arm, q_h))
+        self._least_age_s = np.inf
         self.stats.reentry_times_s.append(float(t_s))
 
-    def _compute(self, t_s: float, x: np.ndarray, adapt: bool) -> ControlOutput:
-        """The controller's output; ``adapt=False`` reaches a controller that takes it."""
-        assert self.controller is not None
-        if not adapt and _takes_adapt(self.controller):
-            return self.controller.compute(t_s, x, adapt=False)
-        return self.controller.compute(t_s, x)
+    def _compute(self, t_s: float, x: np.ndarray, adapt: bool,
+                 state: JointState) -> tuple[ControlOutput, float]:  # fmt: skip
+        """The controller's output, and the instant it took the state as measured at: a class
+        whose ``compute`` takes ``measured_at_s`` gets :meth:`measured_at`, the built-in
+        controller (or a subclass taking it) ``adapt``; a class without ``measured_at_s`` takes
+        the state as measured at ``t_s``."""
+        ctrl = self.controller
+        assert ctrl is not None
+        takes = _compute_keywords(type(ctrl))
+        if not takes:
+            return ctrl.compute(t_s, x), t_s
+        t_m = self.measured_at(t_s, state) if "measured_at_s" in takes else t_s
+        kwargs: dict[str, object] = {"measured_at_s": t_m} if "measured_at_s" in takes else {}
+        if not adapt and "adapt" in takes:
+            kwargs["adapt"] = False
+        return ctrl.compute(t_s, x, **kwargs), t_m
 
     def _telemetry(self, t_s: float, wall_s: float, delay_estimate_s: float, error: float,
                    cpu_s: float, q_ref: np.ndarray, tau_cmd: np.ndarray,
@@ -467,7 +502,7 @@ class OperatorNode:
         d_hat = self._delay_estimate_s
         ctrl = self.controller
         if not self.config.reenter and ctrl is not None and _takes_adapt(ctrl):
-            out = self._compute(t_s, np.concatenate((state.q, state.qd)), adapt=False)
+            out, _ = self._compute(t_s, np.concatenate((state.q, state.qd)), False, state)
             d_hat = out.delay_estimate_s
         cpu = self.stopwatch() - c0
         q_ref = self.reference.derivative(t_s, 0)
@@ -499,15 +534,22 @@ def plant_restarted(held: JointState, new: JointState) -> bool:
 def _takes_adapt(controller: Controller) -> bool:
     """Whether it is the built-in controller (or a subclass) whose ``compute`` takes ``adapt``
     (a subclass may override it without)."""
-    return _class_takes_adapt(type(controller))
+    return "adapt" in _compute_keywords(type(controller))
 
 
 @functools.cache
-def _class_takes_adapt(cls: type) -> bool:
-    """:func:`_takes_adapt` per class, so that a tick does not inspect a signature."""
-    return issubclass(cls, DelayAdaptiveController) and (
-        "adapt" in inspect.signature(cls.compute).parameters
-    )
+def _compute_keywords(cls: type) -> frozenset[str]:
+    """Which keywords the loop passes to the class's ``compute``: ``measured_at_s`` if it takes
+    it, ``adapt`` if it also is the built-in controller or a subclass and takes it. Per class,
+    so that a tick does not inspect a signature."""
+    try:
+        params = inspect.signature(cls.compute).parameters
+    except (AttributeError, TypeError, ValueError):
+        return frozenset()
+    takes = {"measured_at_s"} & set(params)
+    if issubclass(cls, DelayAdaptiveController) and "adapt" in params:
+        takes.add("adapt")
+    return frozenset(takes)
 
 
 def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
