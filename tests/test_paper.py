@@ -119,7 +119,7 @@ def test_a_jittery_state_path_does_not_run_the_estimate_away(arm, preset_name, t
     s = replace(preset(preset_name)[0], state_link=LinkConfig(jitter=NormalJitter(0.04)))
     r = run(arm, s, pick_and_place())
     m = metrics_of(arm, r)
-    assert not m["diverged"]
+    assert not m["diverged"] and not m["delay_at_bound"]
     assert m["rms_error_last3s_rad"] <= 0.02
     # A tick reports D̂ plus its state's delay beyond the least; half the states are not
     # delayed at all (the jitter is clamped at 0), so over the last second the least is D̂.
@@ -128,3 +128,21 @@ def test_a_jittery_state_path_does_not_run_the_estimate_away(arm, preset_name, t
     assert abs(estimate.min() - truth) <= 0.005
     assert 0.01 <= np.mean(estimate - estimate.min()) <= 0.1  # the states' own delays
 
+
+def test_an_estimate_stopped_at_its_bound_is_flagged(arm, paper_run):
+    """``delay_at_bound``: D_max = 0.5 s below the true 0.9 s stops D̂ there; the paper's runs,
+    adapting to the truth or not adapting, are not flagged."""
+    from teleop.commands.experiment import summary_line
+    from teleop.experiment.in_process import run
+    from teleop.experiment.scenario import preset, with_estimator
+    from teleop.trajectory import pick_and_place
+
+    s = with_estimator(preset("paper-under")[0], d_max_s=0.5)
+    r = run(arm, s, pick_and_place())
+    m = metrics_of(arm, r)
+    assert m["delay_final_s"] == 0.5 and m["delay_at_bound"]
+    assert "D̂_final=0.5000 s (at its bound)" in summary_line("capped", m)
+    for name in ("paper-under", "paper-fixed"):
+        m = metrics_of(arm, paper_run(name, 0))
+        assert not m["delay_at_bound"]
+        assert "at its bound" not in summary_line(name, m)

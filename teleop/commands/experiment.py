@@ -144,6 +144,7 @@ def summary_line(name: str, m: dict[str, Any]) -> str:
     settle_txt = "never" if settle is None else f"{settle:.2f} s"
     d_true = "?" if m["delay_true_s"] is None else f"{m['delay_true_s']:g}"
     hold = ""
+    bound = " (at its bound)" if m.get("delay_at_bound") else ""
     op = m.get("operator") or {}
     if op.get("overload_ticks"):  # realtime: ticks on which D̂ froze, the loop out of its period
         hold = f"overloaded={op['overload_ticks']}/{op.get('ticks')} ticks  "
@@ -152,7 +153,7 @@ def summary_line(name: str, m: dict[str, Any]) -> str:
                 f"held={m.get('commands_held')}/{m.get('commands_received')}  ")  # fmt: skip
     return (
         f"{name}: D={d_true} s  D̂0={m['delay_initial_s']:g} s  "
-        f"D̂_final={m['delay_final_s']:.4f} s  settle={settle_txt}  "
+        f"D̂_final={m['delay_final_s']:.4f} s{bound}  settle={settle_txt}  "
         f"rms_last3s={m['rms_error_last3s_rad']:.4f} rad  max_err={m['max_error_rad']:.4f} rad  "
         f"saturated={100 * m['saturated_fraction']:.1f}%  diverged={m['diverged']}  {hold}"
         f"wall={m['wall_time_s']:.2f} s"

@@ -18,6 +18,11 @@ Definitions (the README repeats them):
 - the delay-tracking metrics and the loop's counts of :mod:`teleop.experiment.delay_metrics`.
 - ``diverged``: the plant stopped on a non-finite state, or |q − q_R| exceeded the scenario's
   ``divergence_threshold_rad`` (default 1.0 rad) on some joint at some tick.
+- ``delay_at_bound``: an adapting controller's D̂ ended on a projection bound of (33), D_min or
+  D_max (within 1 µs; the last tick's ``delay_estimate_s``, which for a late state is D̂ plus
+  its lag: at or past D_max): the estimate was stopped there, so it measures nothing (a delay
+  beyond the bounds, or an estimate that ran away); false for a controller that does not
+  adapt.
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ from teleop.experiment.scenario import Scenario
 from teleop.trace import RunTrace
 
 SETTLE_TOLERANCE_S = 0.01
+BOUND_TOLERANCE_S = 1e-6
+"""``delay_at_bound``: how close to a projection bound D̂ must end, in [s]."""
 
 
 def settle_time(t_s: np.ndarray, estimate_s: np.ndarray, truth_s: np.ndarray) -> float | None:
@@ -59,9 +66,12 @@ def compute_metrics(
     wall_time_s: float,
     rate_hz: float,
     gradient: str,
+    delay_bounds_s: tuple[float, float],
     stopped_early: bool = False,
 ) -> dict[str, Any]:
-    """The metrics of one run, as a JSON-ready dict (keys as listed in the module docstring)."""
+    """The metrics of one run, as a JSON-ready dict (keys as listed in the module docstring).
+
+    ``delay_bounds_s`` is (D_min, D_max) of the estimator's projection."""
     t = trace.t_s
     finite = np.all(np.isfinite(trace.q), axis=1) & np.all(np.isfinite(trace.qd), axis=1)
     n = int(np.argmin(finite)) if not finite.all() else len(t)
@@ -73,13 +83,20 @@ def compute_metrics(
     diverged = bool(stopped_early or n < len(t) or not (max_err <= divergence_threshold_rad))
     truth = trace.delay_true_s[:n][np.isfinite(trace.delay_true_s[:n])]
     mode = controller_choice(mode)
+    final = float(trace.delay_estimate_s[n - 1]) if n else None
+    d_min, d_max = delay_bounds_s
+    at_bound = bool(
+        choice_adapts(mode) is True
+        and final is not None
+        and (final <= d_min + BOUND_TOLERANCE_S or final >= d_max - BOUND_TOLERANCE_S)
+    )
     return {
         "delay_true_s": float(truth[-1]) if truth.size else None,
         "delay_initial_s": float(delay_initial_s),
         "controller": choice_label(mode),
         "adaptive": choice_adapts(mode),
         "predictor": choice_predicts(mode),
-        "delay_final_s": float(trace.delay_estimate_s[n - 1]) if n else None,
+        "delay_final_s": final,
         "delay_settle_time_s": settle_time(
             t[:n], trace.delay_estimate_s[:n], trace.delay_true_s[:n]
         ),
@@ -89,6 +106,7 @@ def compute_metrics(
         "max_abs_torque_nm": [float(v) for v in np.max(np.abs(cmd), axis=0)],
         "saturated_fraction": float(np.mean(sat)) if n else 1.0,
         "diverged": diverged,
+        "delay_at_bound": at_bound,
         "sim_time_s": float(t[n - 1]) if n else 0.0,
         "wall_time_s": float(wall_time_s),
         "rate_hz": float(rate_hz),
@@ -126,5 +144,6 @@ def scenario_metrics(
         wall_time_s=wall_time_s,
         rate_hz=c.rate_hz,
         gradient=c.estimator.gradient,
+        delay_bounds_s=(c.estimator.d_min_s, c.estimator.d_max_s),
     )
     return metrics | counts
