@@ -275,9 +275,9 @@ def test_states_measured_at_their_ticks_are_the_paper_law_bit_for_bit(arm, q0, g
 
 
 def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, q0):
-    """A state measured 30 ms before its tick: the prediction runs from then, under U(s − D̂),
-    and the tick reports D̂ + 30 ms; the same state again on the next tick (40 ms old) takes no
-    step of D̂. An instant after the tick, or too long before it, is refused."""
+    """A state measured 30 ms before its tick: the prediction runs from then to t + D̂, under
+    U(s − D̂), and the tick reports D̂; the same state again on the next tick (40 ms old) takes
+    no step of D̂. An instant after the tick, or too long before it, is refused."""
     from teleop.control.controller import MAX_MEASUREMENT_LAG_S
 
     cfg = ControllerConfig(rate_hz=1 / PERIOD, initial_estimate_s=0.3)
@@ -293,7 +293,7 @@ def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, q0):
         out = ctrl.compute(t, xs[47], measured_at_s=t_m)
         expect = predict(arm, xs[47], t_m, d_hat + t - t_m, ctrl.history, 0.01, shift_s=d_hat)
         np.testing.assert_array_equal(out.x_pred, expect)
-        assert out.delay_estimate_s == pytest.approx(d_hat + t - t_m, abs=1e-12)
+        assert out.delay_estimate_s == ctrl.delay_estimate_s
         if k == 51:
             assert ctrl.delay_estimate_s == d_hat  # no new measurement, no step
         d_hat = ctrl.delay_estimate_s

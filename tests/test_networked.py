@@ -149,11 +149,8 @@ def test_g_a_jittery_state_path_in_realtime_does_not_run_the_estimate_away(tmp_p
     assert not m["diverged"] and not m["delay_at_bound"]
     assert m["hold_share"] <= 0.3, m["hold_share"]
     assert m["rms_error_last3s_rad"] <= 0.05
-    # A tick reports D̂ plus its state's delay beyond the least: over the last second the
-    # least of them is D̂, the link's 0.9 s plus what the processes add.
-    tr = RunTrace.read_csv(run_dir / "timeseries.csv")
-    last = tr.t_s >= tr.t_s[-1] - 1.0
-    assert 0.898 <= tr.delay_estimate_s[last].min() <= 0.92
+    # the link's 0.9 s plus what the processes add (see test_b)
+    assert -0.002 <= m["delay_final_s"] - m["delay_realized_mean_s"] <= 0.05
 
 
 def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():

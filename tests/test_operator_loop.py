@@ -464,10 +464,9 @@ def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):
 def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, clock):
     """The state path stalls for 30 ms at tick 40, then runs 30 ms late until tick 50: ticks
     40..42 get no new state, 43..49 the state of 3 ticks before, 50 on their own again. Each
-    state is taken as measured at its stamp, in either clock: a tick reports D̂ plus its state's
-    age beyond the least (10, 20, 30 ms, ..., 0) and records q_R at the measurement; a tick
-    without a new state takes no step. Until tick 40 the run is its twin's, whose states are
-    never late."""
+    state is taken as measured at its stamp (its age beyond the least: 10, 20, 30 ms, ..., 0),
+    in either clock: a tick records q_R at the measurement, and a tick without a new state takes
+    no step of D̂. Until tick 40 the run is its twin's, whose states are never late."""
     config = OperatorLoopConfig(duration_s=3.0, clock=clock)
     held, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
     for k in range(70):
@@ -477,8 +476,7 @@ def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, clock):
         before = held.node.controller.delay_estimate_s if held.node.controller else None
         feed(held, k, states, clock)
         d_hat = held.node.controller.delay_estimate_s
-        lag = (k - 39 if k < 43 else k - j) / RATE_HZ if 40 <= k < 50 else 0.0
-        assert held.node._delay_estimate_s == pytest.approx(d_hat + lag, abs=1e-12), k
+        assert held.node._delay_estimate_s == d_hat, k  # the tick's telemetry: D̂
         if 40 <= k < 43:
             assert d_hat == before, k  # the same measurement: no step
         if k < 40:
@@ -525,6 +523,7 @@ def test_a_users_class_gets_the_measurement_instant_if_it_asks(arm):
         for k in range(12):
             j = k if k < 5 else k - 2  # from tick 5 on, the state of 2 ticks before
             bench.batch(k, (joint_state(j, wobble(j)),) if k not in (5, 6) else ())
+        assert bench.node.report()["measured_at"] is (cls is _Recording)  # for the truth
         if cls is _Plain:
             assert {m for _, m in ctrl.calls} == {"not given"}
             continue
@@ -532,3 +531,32 @@ def test_a_users_class_gets_the_measurement_instant_if_it_asks(arm):
         np.testing.assert_allclose(m[:5], t[:5])
         lags = [1, 2, 2, 2, 2, 2, 2]  # ticks 5, 6 hold state 4; then 2 ticks late
         np.testing.assert_allclose(t[5:] - m[5:], np.array(lags) / RATE_HZ, atol=1e-12)
+
+
+def test_the_truth_of_a_controller_that_takes_measurement_instants(arm):
+    """join_truth: the command path's d(t) plus the state path's; for a controller that takes
+    the states' measurement instants (``measured_at``), the state path's least d(t) so far,
+    restarting at each re-entry; a state the link never saw is NaN and leaves the least as it
+    is. Against a direct computation."""
+    from teleop.loop.recorder import join_truth
+    from teleop.trace import RunTrace
+
+    n = 8
+    t = np.arange(n) / RATE_HZ
+    trace = RunTrace(t_s=t, q=np.zeros((n, 7)), qd=np.zeros((n, 7)), q_ref=np.zeros((n, 7)),
+                     tau_cmd=np.zeros((n, 7)), tau_applied=np.zeros((n, 7)),
+                     delay_estimate_s=np.zeros(n), delay_true_s=np.full(n, np.nan),
+                     compute_time_s=np.zeros(n))  # fmt: skip
+    command = {k: 0.5 for k in range(n)}
+    state = {0: 0.1, 1: 0.3, 2: 0.05, 3: 0.2, 5: 0.4, 6: 0.3, 7: 0.35}  # no 4
+    report = {"command_seq": list(range(n)), "state_seq": list(range(n))}
+    full = join_truth(trace, report, command, state).delay_true_s
+    np.testing.assert_array_equal(full[[0, 1, 2, 3, 5]], [0.6, 0.8, 0.55, 0.7, 0.9])
+    assert np.isnan(full[4])
+    least = join_truth(trace, {**report, "measured_at": True, "reentry_times_s": [t[6]]},
+                       command, state).delay_true_s  # fmt: skip
+    want = 0.5 + np.array([0.1, 0.1, 0.05, 0.05, np.nan, 0.05, 0.3, 0.3])
+    np.testing.assert_array_equal(least, want)
+    measured = OperatorNode(arm, pick_and_place(), OperatorLoopConfig(), KEYS, MemoryBus(SimClock()),
+                            SimClock()).report()["measured_at"]  # fmt: skip
+    assert measured is True  # the built-in controller takes them

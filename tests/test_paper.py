@@ -117,16 +117,11 @@ def test_a_jittery_state_path_does_not_run_the_estimate_away(arm, preset_name, t
     from teleop.trajectory import pick_and_place
 
     s = replace(preset(preset_name)[0], state_link=LinkConfig(jitter=NormalJitter(0.04)))
-    r = run(arm, s, pick_and_place())
-    m = metrics_of(arm, r)
+    m = metrics_of(arm, run(arm, s, pick_and_place()))
     assert not m["diverged"] and not m["delay_at_bound"]
+    assert abs(m["delay_final_s"] - truth) <= 0.005
+    assert m["delay_settle_time_s"] is not None and m["delay_settle_time_s"] <= 2.5
     assert m["rms_error_last3s_rad"] <= 0.02
-    # A tick reports D̂ plus its state's delay beyond the least; half the states are not
-    # delayed at all (the jitter is clamped at 0), so over the last second the least is D̂.
-    last = r.trace.t_s >= r.trace.t_s[-1] - 1.0
-    estimate = r.trace.delay_estimate_s[last]
-    assert abs(estimate.min() - truth) <= 0.005
-    assert 0.01 <= np.mean(estimate - estimate.min()) <= 0.1  # the states' own delays
 
 
 def test_an_estimate_stopped_at_its_bound_is_flagged(arm, paper_run):

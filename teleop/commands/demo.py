@@ -122,8 +122,7 @@ def main(args: argparse.Namespace) -> int:
     op, link = reports["operator"], reports["link"]
     trace = join_truth(
         RunTrace.read_csv(run_dir / "operator_timeseries.csv"),
-        op["command_seq"],
-        op["state_seq"],
+        op,
         truth_from_report(link, "command"),
         truth_from_report(link, "state"),
     )

@@ -20,9 +20,9 @@ So the loop says when each state was measured (``compute(..., measured_at_s=t_m)
 the tick clock: :mod:`teleop.loop.operator` derives it from the plant's stamp). The state enters
 the state history at t_m, the replay ends there, and the prediction runs from t_m to t + D̂ (the
 inputs U(s − D̂) over [t_m, t + D̂]). A state measured no later than the last one (a tick with
-no new state) takes no step: its replay would repeat the last one. The tick's
-``delay_estimate_s`` is D̂ + (t − t_m), the delay its prediction covers from the measurement.
-t_m = t (the default) is the paper's law, bit for bit (docs/numerics.md).
+no new state) takes no step: its replay would repeat the last one. D̂ then estimates the delay
+that is not measured: the command path's and the loop's constant part (the delay of the
+freshest states). t_m = t (the default) is the paper's law, bit for bit (docs/numerics.md).
 
 ``--controller`` chooses it (adaptive, fixed, none) or a user's class (``MODULE:CLASS``, see
 :mod:`teleop.control.interface`); :func:`controller_class` is the class a config runs.
@@ -308,8 +308,8 @@ class DelayAdaptiveController:
                 ``t_s`` (the module's text).
 
         Returns:
-            The output; its ``delay_estimate_s`` is D̂ + (t − t_m), the delay the prediction
-            covers from the measurement (0 without prediction).
+            The output: ``delay_estimate_s`` is D̂ (0 without prediction); the prediction
+            covers D̂ + (t − t_m) from the measurement.
         """
         cfg = self.config
         x = np.array(x, dtype=float)
@@ -339,7 +339,7 @@ class DelayAdaptiveController:
         tau = kappa(self.arm, x_pred, q_r, qd_r, qdd_r, cfg.k1, cfg.k2)
         lim = self.arm.effort_limit_Nm
         sent = np.clip(tau, -lim, lim) if np.all(np.isfinite(tau)) else self.history.value(t_s)
-        return ControlOutput(tau, sent, covered, err, x_pred)
+        return ControlOutput(tau, sent, horizon, err, x_pred)
 
     def commit(self, sent_at_s: float, tau_sent: np.ndarray) -> None:
         """Record that ``tau_sent`` left for the plant at ``sent_at_s`` (≥ the tick's time).

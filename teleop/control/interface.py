@@ -54,10 +54,8 @@ class ControlOutput:
             records it as it is and sends ``tau_sent``).
         tau_sent: The command sent: ``tau_cmd`` clamped to the effort limits, (7,), finite, in
             [N·m].
-        delay_estimate_s: The delay this tick's prediction covers, finite, >= 0, in [s]: D̂,
-            plus for the built-in controller its state's age beyond the least (a state
-            measured before the tick: :mod:`teleop.control.controller`); 0 for a controller
-            that does not predict.
+        delay_estimate_s: D̂ used for this tick's prediction, finite, >= 0, in [s] (0 for a
+            controller that does not predict).
         prediction_error: |X_P(1, t, D̂) − X(t)| of the replay, finite, >= 0 (0 when not
             adapting).
         x_pred: The predicted state X(t + D̂), (14,) (the measured X(t) without prediction).

@@ -142,13 +142,12 @@ def run(
     wall = stopwatch() - start
     if progress is not None:
         progress(1.0)
-    rec = operator.recorder
-    trace = join_truth(
-        rec.trace(), rec.command_seq, rec.state_seq, link.truth(COMMAND), link.truth(STATE)
-    )
     reports = {
         "plant": plant.report(str(plant.end_reason), wall, 0.0),
         "link": link.report(),
         "operator": operator.report(),
     }
+    trace = join_truth(
+        operator.recorder.trace(), reports["operator"], link.truth(COMMAND), link.truth(STATE)
+    )
     return RunResult(scenario, traj, trace, wall, str(plant.end_reason), reports)

@@ -11,7 +11,8 @@ Definitions (the README repeats them):
 - ``saturated_fraction``: fraction of ticks at which some joint's commanded torque reached or
   exceeded its effort limit.
 - ``delay_true_s``: the true delay at the last tick (the trace's ``delay_true_s``, which the
-  link reports: command-path d(t) plus the state path's).
+  link reports: command-path d(t) plus the state path's, that path's least so far for a
+  controller that takes the states' measurement instants: :mod:`teleop.loop.recorder`).
 - ``controller``: the ``--controller`` text: ``adaptive``, ``fixed``, ``none`` or the
   ``MODULE:CLASS`` of a user's class; ``adaptive`` / ``predictor``: whether it adapts D̂ /
   predicts, for a user's class its ``adapts`` / ``predicts`` class attributes (``null`` if unset).

@@ -509,10 +509,16 @@ class OperatorNode:
         self._telemetry(t_s, self.clock.wall_s(), d_hat, 0.0, cpu, q_ref, np.zeros(NQ), state.seq)
 
     def report(self) -> dict[str, object]:
-        """The stats, the end reason and the per-tick sequence numbers (to join the truth)."""
+        """The stats, the end reason, the per-tick sequence numbers and whether the controller
+        took the states' measurement instants (``measured_at``: to join the truth,
+        :func:`teleop.loop.recorder.join_truth`)."""
+        cls = type(self.controller) if self.controller is not None else None
+        if cls is None:
+            cls = controller_class(self.config.controller)
         return {
             **self.stats.summary(),
             "end_reason": self.end_reason,
+            "measured_at": "measured_at_s" in _compute_keywords(cls),
             "command_seq": list(self.recorder.command_seq),
             "state_seq": list(self.recorder.state_seq),
         }

@@ -6,10 +6,18 @@ link's knowledge: :func:`join_truth` fills ``delay_true_s`` from the base delays
 each message by ``seq`` (:meth:`teleop.loop.link.LinkNode.truth`, or the ``truth`` lists of the
 link's report): the command path's d(t) of the tick's command plus the state path's d(t) of the
 state it used. With no state impairment that is exactly the command path's d(t_k).
+
+That is the delay a controller has to estimate when it takes each state as measured at its
+tick. One that takes the states' measurement instants (the built-in controller,
+:mod:`teleop.control.controller`) measures the part of a state's delay beyond the least seen
+since it (re)started, and estimates only the rest: for it the state path's part is the least
+d(t) of the states used so far, from its start or its last re-entry (the operator's report says
+which controller it ran: ``measured_at``, ``reentry_times_s``).
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from dataclasses import replace
 
@@ -79,24 +87,28 @@ class TraceRecorder:
 
 def join_truth(
     trace: RunTrace,
-    command_seq: list[int],
-    state_seq: list[int],
+    operator_report: Mapping,
     command_truth: Mapping[int, float],
     state_truth: Mapping[int, float],
 ) -> RunTrace:
     """``trace`` with ``delay_true_s`` = command-path d(t) + state-path d(t), joined by seq.
 
-    A tick whose command or state the link never saw (a link restarted mid-run) gets NaN.
+    The seqs come from the operator's report (``command_seq``, ``state_seq``); with its
+    ``measured_at`` true, the state path's part is its least d(t) so far, restarting at each of
+    ``reentry_times_s`` (the module's text). A tick whose command or state the link never saw
+    (a link restarted mid-run) gets NaN.
     """
     nan = float("nan")
-    truth = np.array(
-        [
-            command_truth.get(c, nan) + state_truth.get(s, nan)
-            for c, s in zip(command_seq, state_seq, strict=True)
-        ],
-        dtype=float,
-    )
-    return replace(trace, delay_true_s=truth)
+    command = np.array([command_truth.get(c, nan) for c in operator_report["command_seq"]], float)
+    state = np.array([state_truth.get(s, nan) for s in operator_report["state_seq"]], float)
+    if operator_report.get("measured_at") and state.size:
+        starts = np.searchsorted(trace.t_s, operator_report.get("reentry_times_s", []))
+        least = state.copy()
+        for lo, hi in itertools.pairwise([0, *starts.tolist(), state.size]):
+            if hi > lo:
+                least[lo:hi] = np.fmin.accumulate(state[lo:hi])
+        state = np.where(np.isnan(state), nan, least)
+    return replace(trace, delay_true_s=command + state)
 
 
 def truth_from_report(link_report: Mapping, channel: str) -> dict[int, float]:

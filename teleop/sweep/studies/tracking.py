@@ -9,7 +9,10 @@ A run "keeps up" when it did not diverge, the plant did not end in HOLD and D̂'
 against the true delay over the run (``delay_rms_error_s``) is at most :data:`MAX_DELAY_RMS_S`;
 D̂'s lag (``delay_lag_s``) is reported beside it, with the true loop delay for scale (on the
 command path D̂ can see a change only through the states the affected commands produce, so its
-lag there is expected to be of the order of the loop delay whatever the change). It "catches
+lag there is expected to be of the order of the loop delay whatever the change; on the state
+path the built-in controller measures a state's delay beyond the least from its stamp, so the
+true delay it has to estimate there is the command path's plus the state path's least so far:
+:mod:`teleop.loop.recorder`). It "catches
 up" when |mean D̂ − D| over the last 3 s (``delay_bias_s``) is at most :data:`MAX_BIAS_S`.
 Within each group of cases (path, kind, direction) ordered by severity (peak rate for ramps
 and sinusoids, jump for steps), the report states the largest severity up to which every case
@@ -229,7 +232,8 @@ def _verdicts(
         if lags.size:
             lines.append(
                 f"D̂'s lag over the {path}-path cases: {fmt(lags.min())}–{fmt(lags.max())} s "
-                f"(median {fmt(float(np.median(lags)))} s); the true loop delay at their end: "
+                f"(median {fmt(float(np.median(lags)))} s); the true delay to estimate at "
+                "their end: "
                 f"{fmt(np.nanmin(truth[mine]))}–{fmt(np.nanmax(truth[mine]))} s."
             )
     held = [i for i, _, ch in found if ch is not None and res.flag("hold")[i]]
