@@ -275,32 +275,34 @@ def test_states_measured_at_their_ticks_are_the_paper_law_bit_for_bit(arm, q0, g
 
 
 def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, q0):
-    """A state measured 30 ms before its tick: the prediction runs from then to t + D̂, under
-    U(s − D̂), and the tick reports D̂; the same state again on the next tick (40 ms old) takes
-    no step of D̂. An instant after the tick, or too long before it, is refused."""
+    """A state measured 30 ms before its tick (but after the last one): the step of D̂ is taken
+    on it, the prediction runs from its instant to t + D̂ under U(s − D̂), and the tick reports
+    D̂; the same state again on the next tick takes no step. An instant after the tick, or too
+    long before it, is refused."""
     from teleop.control.controller import MAX_MEASUREMENT_LAG_S
 
     cfg = ControllerConfig(rate_hz=1 / PERIOD, initial_estimate_s=0.3)
     ctrl = DelayAdaptiveController(arm, pick_and_place(), cfg, gravity_hold(arm, q0))
     xs = [np.concatenate((q0 + 0.05 * np.sin(k / 7 + np.arange(7)),
                           0.35 * np.cos(k / 7 + np.arange(7)))) for k in range(60)]  # fmt: skip
-    for k in range(50):
+    for k in range(46):  # fresh states up to tick 45
         ctrl.commit(k * PERIOD, ctrl.compute(k * PERIOD, xs[k]).tau_sent)
-    d_hat = ctrl.delay_estimate_s
-    t_m = 47 * PERIOD
-    for k in (50, 51):  # the state measured at tick 47, twice
-        t = k * PERIOD
-        out = ctrl.compute(t, xs[47], measured_at_s=t_m)
-        expect = predict(arm, xs[47], t_m, d_hat + t - t_m, ctrl.history, 0.01, shift_s=d_hat)
+    t_m = 48 * PERIOD
+    for k in (51, 52):  # the state measured at tick 48 reaches ticks 51 and 52
+        t, d_hat = k * PERIOD, ctrl.delay_estimate_s
+        out = ctrl.compute(t, xs[48], measured_at_s=t_m)
+        expect = predict(arm, xs[48], t_m, out.delay_estimate_s + t - t_m, ctrl.history, 0.01,
+                         shift_s=out.delay_estimate_s)  # fmt: skip
         np.testing.assert_array_equal(out.x_pred, expect)
         assert out.delay_estimate_s == ctrl.delay_estimate_s
         if k == 51:
-            assert ctrl.delay_estimate_s == d_hat  # no new measurement, no step
-        d_hat = ctrl.delay_estimate_s
+            assert ctrl.delay_estimate_s != d_hat and out.prediction_error > 0  # a step on it
+        else:
+            assert ctrl.delay_estimate_s == d_hat and out.prediction_error == 0  # not again
         ctrl.commit(t, out.tau_sent)
-    for bad in (0.53, 0.52 - MAX_MEASUREMENT_LAG_S - 0.01, float("nan")):
+    for bad in (0.54, 0.53 - MAX_MEASUREMENT_LAG_S - 0.01, float("nan")):
         with pytest.raises(ValueError, match="measurement time"):
-            ctrl.compute(0.52, xs[50], measured_at_s=bad)
+            ctrl.compute(0.53, xs[50], measured_at_s=bad)
 
 
 def test_predicting_from_an_earlier_measurement_matches_the_plant(arm, q0):

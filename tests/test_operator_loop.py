@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from teleop.clock import ClockMode, SimClock
+from teleop.control.controller import DelayAdaptiveController
 from teleop.experiment.reference import run_duration_s
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode
 from teleop.messages import (
@@ -557,6 +558,43 @@ def test_the_truth_of_a_controller_that_takes_measurement_instants(arm):
                        command, state).delay_true_s  # fmt: skip
     want = 0.5 + np.array([0.1, 0.1, 0.05, 0.05, np.nan, 0.05, 0.3, 0.3])
     np.testing.assert_array_equal(least, want)
-    measured = OperatorNode(arm, pick_and_place(), OperatorLoopConfig(), KEYS, MemoryBus(SimClock()),
-                            SimClock()).report()["measured_at"]  # fmt: skip
-    assert measured is True  # the built-in controller takes them
+    clock = SimClock()
+    node = OperatorNode(arm, pick_and_place(), OperatorLoopConfig(), KEYS, MemoryBus(clock), clock)
+    assert node.report()["measured_at"] is True  # the built-in controller takes them
+    with pytest.raises(ValueError, match="8 ticks, 7 command seqs"):
+        join_truth(trace, {**report, "command_seq": list(range(7))}, command, state)
+
+
+class _NoInstants(DelayAdaptiveController):
+    """The built-in law, taking every state as measured at its tick."""
+
+    def compute(self, t_s, x, *, adapt=True):
+        return super().compute(t_s, x, adapt=adapt)
+
+
+def test_a_constant_state_delay_is_the_law_without_instants_bit_for_bit(arm):
+    """Every state 5 ticks old (a constant state-path delay, the ages differing only by float
+    rounding): each is taken at its tick, so the run is the one of a controller that ignores
+    measurement instants, bit for bit; a restarted plant (its clock from 0 again) restarts the
+    least age instead of leaving every later state 2 s late."""
+    from teleop.control.controller import ControllerConfig, gravity_hold
+
+    config = OperatorLoopConfig(duration_s=3.0, clock=ClockMode.LOCKSTEP)
+    mine, twin = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
+    cfg = ControllerConfig()
+    twin.node.controller = _NoInstants(arm, twin.node.reference, cfg, gravity_hold(arm, wobble(0)))
+    for k in range(5, 90):
+        j = k - 5
+        for bench in (mine, twin):
+            bench.batch(k, (joint_state(j, wobble(j)),))
+        assert mine.node.controller.delay_estimate_s == twin.node.controller.delay_estimate_s, k
+    got, want = mine.new_commands(), twin.new_commands()
+    assert [c.tau.tobytes() for c in got] == [c.tau.tobytes() for c in want]
+    assert len({c.tau.tobytes() for c in got}) > 10 and mine.node.report()["measured_at"]
+    assert twin.node.report()["measured_at"] is False
+    # a new plant: stamps from 0 again; its states are then as fresh as they can be
+    restart = encode(JointState(seq=0, t_s=0.0, wall_s=0.0, q=wobble(0), qd=np.zeros(7),
+                                tau_applied=np.zeros(7), mode="INIT", last_cmd_seq=-1))  # fmt: skip
+    mine.node.absorb(restart)
+    assert mine.node.stats.plant_restarts == 1
+    assert mine.node._measurement_instant(1.0, decode(restart, expected=JointState)) == 1.0

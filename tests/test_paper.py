@@ -141,3 +141,14 @@ def test_an_estimate_stopped_at_its_bound_is_flagged(arm, paper_run):
         m = metrics_of(arm, paper_run(name, 0))
         assert not m["delay_at_bound"]
         assert "at its bound" not in summary_line(name, m)
+    # a true delay of 0 = D_min: D̂ stays there, rightly, and is not flagged
+    from dataclasses import replace
+
+    from teleop.link.config import LinkConfig
+    from teleop.link.profiles import ConstantDelay
+
+    zero = replace(s, link=LinkConfig(profile=ConstantDelay(0.0)))
+    zero = with_estimator(zero, d_max_s=2.0)
+    m = metrics_of(arm, run(arm, zero, pick_and_place()))
+    assert m["delay_true_s"] == 0.0 and abs(m["delay_final_s"]) <= 0.01
+    assert not m["delay_at_bound"]

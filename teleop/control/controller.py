@@ -5,6 +5,7 @@ Each tick at time t, given the measured X(t):
 1. estimator (when adapting): replay the last β seconds from the measured X(t − β) under
    U(s − D̂) and take one step of the normalized, projected gradient law (33)-(34);
 2. predictor: X(t + D̂) from X(t) and the held inputs sent during [t − D̂, t), eq. (18);
+   (with t the state's measurement instant, which can precede the tick: below)
 3. control law (20): U(t) = κ(Z(t + D̂), X_R(t + D̂)), with κ the feedback linearization (92);
 4. the command, saturated at the effort limits as the actuator will saturate it, enters the
    held-input history.
@@ -63,6 +64,8 @@ MAX_MEASUREMENT_LAG_S = 2.0
 """The longest a state may have been measured before its tick, in [s] (``measured_at_s``): the
 input and state histories reach this much further back, for the prediction and the replay from
 a state that old."""
+TIME_TOL_S = 1e-9
+"""Instants closer than this are the same one, in [s] (float rounding of tick times)."""
 
 
 class ControllerMode(enum.StrEnum):
@@ -265,7 +268,7 @@ class DelayAdaptiveController:
         """One step of (33)-(34) on the state measured at ``t_m``; returns |X_P − X(t_m)|."""
         cfg, est = self.config, self.config.estimator
         # X(t − β): the stored sample closest to t − β at or after it (β_eff ≤ β early on).
-        i = bisect_left(self._state_t, t_m - est.beta_s - 1e-9)
+        i = bisect_left(self._state_t, t_m - est.beta_s - TIME_TOL_S)
         if i >= len(self._state_t) - 1:
             return 0.0
         t0, x0 = self._state_t[i], self._state_x[i]
@@ -316,12 +319,12 @@ class DelayAdaptiveController:
         if self._last_t is not None and not t_s > self._last_t:
             raise ValueError(f"tick time {t_s} does not follow {self._last_t}")
         t_m = t_s if measured_at_s is None else float(measured_at_s)
-        if not t_s - MAX_MEASUREMENT_LAG_S - 1e-9 <= t_m <= t_s:  # (1e-9: the caller's rounding)
+        if not t_s - MAX_MEASUREMENT_LAG_S - TIME_TOL_S <= t_m <= t_s:
             raise ValueError(
                 f"measurement time {t_m} is not within {MAX_MEASUREMENT_LAG_S:g} s before the "
                 f"tick time {t_s}"
             )
-        new = self._last_m is None or t_m > self._last_m + 1e-9
+        new = self._last_m is None or t_m > self._last_m + TIME_TOL_S
         err = 0.0
         if new:
             self._remember_state(t_m, x)

@@ -39,7 +39,7 @@ def predict(
             (:mod:`teleop.control.controller`).
 
     Returns:
-        X(t + D̂), (14,); ``x`` itself when D̂ = 0.
+        X(t + ``horizon_s``), (14,); ``x`` itself when the horizon is 0.
     """
     shift = horizon_s if shift_s is None else shift_s
     segments = history.segments(t_s, t_s + horizon_s, shift)

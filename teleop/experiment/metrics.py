@@ -20,10 +20,9 @@ Definitions (the README repeats them):
 - ``diverged``: the plant stopped on a non-finite state, or |q − q_R| exceeded the scenario's
   ``divergence_threshold_rad`` (default 1.0 rad) on some joint at some tick.
 - ``delay_at_bound``: an adapting controller's D̂ ended on a projection bound of (33), D_min or
-  D_max (within 1 µs; the last tick's ``delay_estimate_s``, which for a late state is D̂ plus
-  its lag: at or past D_max): the estimate was stopped there, so it measures nothing (a delay
-  beyond the bounds, or an estimate that ran away); false for a controller that does not
-  adapt.
+  D_max (within 1 µs), more than 0.01 s from the true delay (or with no truth): the estimate
+  was stopped there, so it measures nothing (a delay beyond the bounds, or an estimate that ran
+  away); false for a controller that does not adapt, and for a true delay on the bound.
 """
 
 from __future__ import annotations
@@ -86,13 +85,15 @@ def compute_metrics(
     mode = controller_choice(mode)
     final = float(trace.delay_estimate_s[n - 1]) if n else None
     d_min, d_max = delay_bounds_s
+    truth_end = float(truth[-1]) if truth.size else None
     at_bound = bool(
         choice_adapts(mode) is True
         and final is not None
         and (final <= d_min + BOUND_TOLERANCE_S or final >= d_max - BOUND_TOLERANCE_S)
+        and (truth_end is None or abs(final - truth_end) > SETTLE_TOLERANCE_S)
     )
     return {
-        "delay_true_s": float(truth[-1]) if truth.size else None,
+        "delay_true_s": truth_end,
         "delay_initial_s": float(delay_initial_s),
         "controller": choice_label(mode),
         "adaptive": choice_adapts(mode),

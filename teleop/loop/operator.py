@@ -16,10 +16,12 @@ and ticks the controller on it (the paper's
 
 Measurement instants: the plant stamps each state with its own clock, so the operator knows a
 state's age at a tick (the tick time minus the stamp) up to the offset between the two clocks.
-:meth:`OperatorNode.measured_at` takes the least age seen since the controller (re)started as
+``OperatorNode._measurement_instant`` takes the least age seen since the controller (re)started
+(or the plant restarted) as
 the loop's constant part (it is in D̂, as the paper's model has it) and places a state older
-than that at t_m = t − its excess age, at most
-:data:`~teleop.control.controller.MAX_MEASUREMENT_LAG_S` (an older one raises the least). The
+than that at t_m = t − its excess age (t itself within float rounding); a state more than
+:data:`~teleop.control.controller.MAX_MEASUREMENT_LAG_S` older makes its age the least (a
+clock that jumped). The
 built-in controller gets t_m (``compute(..., measured_at_s=t_m)``) and predicts and replays
 from it (:mod:`teleop.control.controller`); the tick's trace row and telemetry then carry q_R
 at t_m, the reference the measured state answers to. Without a state-path impairment every age
@@ -83,6 +85,7 @@ import numpy as np
 from teleop.clock import Clock, ClockMode
 from teleop.control.controller import (
     MAX_MEASUREMENT_LAG_S,
+    TIME_TOL_S,
     ControllerConfig,
     DelayAdaptiveController,
     controller_class,
@@ -325,6 +328,7 @@ class OperatorNode:
             self.stats.plant_restarts += 1
             self._mode_t_s, self._mode_from_status = -np.inf, False
             self._hold_seen = True
+            self._least_age_s = np.inf  # its clock starts again
         self.state = state
         self.note_mode(state.t_s, state.mode)
         return True
@@ -405,12 +409,17 @@ class OperatorNode:
         sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t)
         self.controller.commit(sent_at, out.tau_sent)
 
-    def measured_at(self, t_s: float, state: JointState) -> float:
+    def _measurement_instant(self, t_s: float, state: JointState) -> float:
         """When ``state`` was measured, on the tick clock: ``t_s`` minus its age beyond the least
-        age seen since the controller (re)started (the module's text)."""
+        age seen since the controller (re)started or the plant restarted (the module's text);
+        ``t_s`` itself within TIME_TOL_S. Updates the least age: a state more than
+        MAX_MEASUREMENT_LAG_S older than it makes its age the least (a clock that jumped)."""
         age = t_s - state.t_s
-        self._least_age_s = max(min(self._least_age_s, age), age - MAX_MEASUREMENT_LAG_S)
-        return t_s - (age - self._least_age_s)
+        if age - self._least_age_s > MAX_MEASUREMENT_LAG_S:
+            self._least_age_s = age
+        self._least_age_s = min(self._least_age_s, age)
+        lag = age - self._least_age_s
+        return t_s if lag <= TIME_TOL_S else t_s - lag
 
     def _send(self, t_s: float, state: JointState, out: ControlOutput, cpu: float,
               sent_at_s: Callable[[], float] | float, ref_t_s: float) -> float:  # fmt: skip
@@ -462,7 +471,7 @@ class OperatorNode:
     def _compute(self, t_s: float, x: np.ndarray, adapt: bool,
                  state: JointState) -> tuple[ControlOutput, float]:  # fmt: skip
         """The controller's output, and the instant it took the state as measured at: a class
-        whose ``compute`` takes ``measured_at_s`` gets :meth:`measured_at`, the built-in
+        whose ``compute`` takes ``measured_at_s`` gets :meth:`_measurement_instant`, the built-in
         controller (or a subclass taking it) ``adapt``; a class without ``measured_at_s`` takes
         the state as measured at ``t_s``."""
         ctrl = self.controller
@@ -470,8 +479,10 @@ class OperatorNode:
         takes = _compute_keywords(type(ctrl))
         if not takes:
             return ctrl.compute(t_s, x), t_s
-        t_m = self.measured_at(t_s, state) if "measured_at_s" in takes else t_s
-        kwargs: dict[str, object] = {"measured_at_s": t_m} if "measured_at_s" in takes else {}
+        t_m, kwargs = t_s, dict[str, object]()
+        if "measured_at_s" in takes:
+            t_m = self._measurement_instant(t_s, state)
+            kwargs["measured_at_s"] = t_m
         if not adapt and "adapt" in takes:
             kwargs["adapt"] = False
         return ctrl.compute(t_s, x, **kwargs), t_m
@@ -501,11 +512,12 @@ class OperatorNode:
         c0 = self.stopwatch()
         d_hat = self._delay_estimate_s
         ctrl = self.controller
+        ref_t = t_s
         if not self.config.reenter and ctrl is not None and _takes_adapt(ctrl):
-            out, _ = self._compute(t_s, np.concatenate((state.q, state.qd)), False, state)
+            out, ref_t = self._compute(t_s, np.concatenate((state.q, state.qd)), False, state)
             d_hat = out.delay_estimate_s
         cpu = self.stopwatch() - c0
-        q_ref = self.reference.derivative(t_s, 0)
+        q_ref = self.reference.derivative(ref_t, 0)
         self._telemetry(t_s, self.clock.wall_s(), d_hat, 0.0, cpu, q_ref, np.zeros(NQ), state.seq)
 
     def report(self) -> dict[str, object]:

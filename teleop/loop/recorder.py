@@ -12,7 +12,9 @@ tick. One that takes the states' measurement instants (the built-in controller,
 :mod:`teleop.control.controller`) measures the part of a state's delay beyond the least seen
 since it (re)started, and estimates only the rest: for it the state path's part is the least
 d(t) of the states used so far, from its start or its last re-entry (the operator's report says
-which controller it ran: ``measured_at``, ``reentry_times_s``).
+which controller it ran: ``measured_at``, ``reentry_times_s``). These are base delays: with
+jitter that can shorten a state's delay, the least delay a state actually took is below its
+path's least base d(t), and D̂ settles below this truth by the difference.
 """
 
 from __future__ import annotations
@@ -101,6 +103,10 @@ def join_truth(
     nan = float("nan")
     command = np.array([command_truth.get(c, nan) for c in operator_report["command_seq"]], float)
     state = np.array([state_truth.get(s, nan) for s in operator_report["state_seq"]], float)
+    if not len(command) == len(state) == len(trace.t_s):
+        raise ValueError(
+            f"{len(trace.t_s)} ticks, {len(command)} command seqs, {len(state)} state seqs"
+        )
     if operator_report.get("measured_at") and state.size:
         starts = np.searchsorted(trace.t_s, operator_report.get("reentry_times_s", []))
         least = state.copy()
