@@ -17,14 +17,13 @@ and ticks the controller on it (the paper's
 Measurement instants: the plant stamps each state with its own clock, so the operator knows a
 state's age at a tick (the tick time minus the stamp) up to the offset between the two clocks.
 ``OperatorNode._measurement_instant`` takes the least age seen since the controller (re)started
-(or the plant restarted) as
-the loop's constant part (it is in D̂, as the paper's model has it) and places a state older
-than that at t_m = t − its excess age (t itself within float rounding); a state more than
-:data:`~teleop.control.controller.MAX_MEASUREMENT_LAG_S` older makes its age the least (a
-clock that jumped). The
-built-in controller gets t_m (``compute(..., measured_at_s=t_m)``) and predicts and replays
-from it (:mod:`teleop.control.controller`); the tick's trace row and telemetry then carry q_R
-at t_m, the reference the measured state answers to. Without a state-path impairment every age
+or the plant restarted as the loop's constant part (it is in D̂, as the paper's model has it),
+and places a state older than that at t_m = t − its excess age (t itself within float
+rounding); a state more than :data:`~teleop.control.controller.MAX_MEASUREMENT_LAG_S` older
+makes its age the least (a clock that jumped). The built-in controller gets t_m
+(``compute(..., measured_at_s=t_m)``) and predicts and replays from it
+(:mod:`teleop.control.controller`); the tick's trace row and telemetry then carry q_R at t_m,
+the reference the measured state answers to. Without a state-path impairment every age
 in lockstep is the least one: t_m = t and the run is the paper's, bit for bit. A user's class
 whose ``compute`` does not take ``measured_at_s`` gets the state as measured at the tick.
 
