@@ -229,8 +229,11 @@ def test_link_then_plant_killed_and_restarted(tmp_path, arm, nominal_tau):
         procs.stop(op)
         procs.stop(link2)
         procs.stop(procs.sup.children["plant2"])
-    sent = bed.report("operator1")["ticks"]
+    report = bed.report("operator1")
+    sent = report["ticks"]
     links = [check_link(bed.report(f"link{i}")) for i in (1, 2)]
     lost = sent - sum(c["submitted"] for c in links)
-    assert 0 <= lost <= 3, lost  # only the commands sent while the first link was stopping
+    # only the commands sent while the first link was stopping, or while no link ran: the
+    # operator coasts on the state it holds for up to COAST_LIMIT_PERIODS (no new state)
+    assert 0 <= lost <= 3 + report["coast_ticks"], (lost, report["coast_ticks"])
     check_plant(bed.report("plant2"), arm, w)

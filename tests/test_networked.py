@@ -3,7 +3,8 @@
 (a) lockstep demos reproduce the in-process experiment bit for bit; (b) a realtime demo
 converges and tracks, and its recording reads back; (c) a runtime delay ramp set with
 ``teleop link set`` is followed by D̂, and a step larger than max_gap sends the plant to HOLD,
-which a re-arm leaves. (Killing and restarting the operator, the link and the plant:
+which a re-arm leaves; (g) a jittery state path in realtime leaves D̂ on the loop's delay.
+(Killing and restarting the operator, the link and the plant:
 ``test_fault_processes.py``.) Each test takes a block of free ports
 (``tests/ports.py``).
 """
@@ -129,6 +130,28 @@ def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     assert has_blueprint(rrd)
     _, d_hat = scalar_series(rrd, "/delay/estimate")
     assert abs(float(np.ravel(d_hat)[-1]) - m["delay_final_s"]) < 0.02
+
+
+def test_g_a_jittery_state_path_in_realtime_does_not_run_the_estimate_away(tmp_path):
+    """Realtime, each measurement delayed by max(0, N(0, 40 ms)): the states are taken at their
+    measurement instants (the plant's stamps), and while none comes the loop coasts on the one
+    it holds, so the commands keep their rate, D̂ stays on the loop's delay and the arm tracks.
+    (Before both, this run diverged: max error 2.0-3.4 rad.)"""
+    from teleop.demo.plan import RT_PRIORITIES
+    from teleop.transport.placement import priority_unavailable
+
+    may = priority_unavailable(max(RT_PRIORITIES.values())) is None  # as test_b, for the load
+    out = demo(tmp_path, "paper-under", "--no-figures", "--isolate", "off", "--allow-hold",
+               "--priority", "on" if may else "off", "--state-link-set", "jitter=normal",
+               "--state-link-set", "jitter_std_s=0.04")  # fmt: skip
+    assert out.returncode == 0, out.stderr + out.stdout
+    m = json.loads((tmp_path / "paper-under-realtime" / "metrics.json").read_text())
+    assert not m["diverged"] and not m["delay_at_bound"]
+    assert m["hold_share"] <= 0.3, m["hold_share"]
+    assert m["rms_error_last3s_rad"] <= 0.05
+    assert m["operator"]["coast_ticks"] > 0
+    # the link's 0.9 s plus what the processes add (see test_b)
+    assert -0.002 <= m["delay_final_s"] - m["delay_realized_mean_s"] <= 0.05
 
 
 def test_c_runtime_ramp_is_followed_and_a_large_step_sends_the_plant_to_hold():

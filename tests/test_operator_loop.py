@@ -398,17 +398,21 @@ def test_an_overloaded_realtime_loop_freezes_the_delay_estimate(arm):
 
 
 class ScriptedInbox:
-    """States arriving at given times: ``get`` advances the clock to the next arrival (as a
-    blocking wait would), ``get_nowait`` hands over only what has arrived by now."""
+    """States arriving at given times: ``get`` advances the clock to the next arrival, or by
+    its timeout if that comes first (as a blocking wait would), ``get_nowait`` hands over only
+    what has arrived by now."""
 
     def __init__(self, clock: SimClock, arrivals: list[tuple[float, bytes]]) -> None:
         self.clock, self.arrivals = clock, list(reversed(arrivals))
 
     def get(self, timeout_s: float | None) -> Sample | None:
-        if not self.arrivals:
+        now = self.clock.now_s()
+        if not self.arrivals or (timeout_s is not None and self.arrivals[-1][0] > now + timeout_s):
+            if timeout_s is not None:
+                self.clock.advance_to(now + timeout_s)
             return None
         t, payload = self.arrivals.pop()
-        self.clock.advance_to(max(t, self.clock.now_s()))
+        self.clock.advance_to(max(t, now))
         return Sample(KEYS.state, payload, t)
 
     def get_nowait(self) -> Sample | None:
@@ -429,7 +433,8 @@ def realtime_bench(arm, duration_s: float) -> Bench:
 def test_the_realtime_loop_ticks_on_each_state_until_its_duration(arm):
     """Jittered 100-Hz states: one tick (and command) per state, each from that state, until
     the run's 1 s ends by the operator's clock (t = 0 at the first state); states queued together
-    are counted skipped and the newest is used."""
+    are counted skipped and the newest is used; the 20-ms gap before them gets one coast tick
+    on the state held (COAST_PERIODS)."""
     from teleop.loop.operator import run_realtime
 
     bench = realtime_bench(arm, 1.0)
@@ -441,9 +446,44 @@ def test_the_realtime_loop_ticks_on_each_state_until_its_duration(arm):
     stats = bench.node.stats
     assert bench.node.end_reason == "duration"
     last = max(k for k, (t, _) in enumerate(arrivals) if t - arrivals[0][0] <= 1.0)
-    assert stats.ticks == last and stats.skipped_states == 1  # states 0..last but 50
+    assert stats.ticks == last + 1 and stats.skipped_states == 1  # 0..last but 50, and 49 again
+    assert stats.coast_ticks == 1
     sent = bench.new_commands()
-    assert [c.state_seq for c in sent] == [k for k in range(last + 1) if k != 50]
+    assert [c.state_seq for c in sent] == [*range(50), 49, *range(51, last + 1)]
+
+
+def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
+    """The states stop for 100 ms: the loop ticks on the state held every 1.5 periods (a
+    command each, D̂ not moving: no new measurement), then on each state again. When they stop
+    for good it coasts for COAST_LIMIT_PERIODS only, then waits; with nothing at all for
+    ``state_timeout_s``, it stops with one line."""
+    from teleop.errors import TeleopError
+    from teleop.loop.operator import COAST_LIMIT_PERIODS, COAST_PERIODS, run_realtime
+
+    bench = realtime_bench(arm, 1.0)
+    arrivals = [(k / RATE_HZ, joint_state(k, wobble(k))) for k in range(120) if not 40 < k < 51]
+    d_hat = []
+    original = bench.node.tick
+
+    def tick(t_s, sent_at_s):
+        original(t_s, sent_at_s)
+        d_hat.append((t_s, bench.node.controller.delay_estimate_s))
+
+    bench.node.tick = tick
+    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
+    stats = bench.node.stats
+    gap = [(t, d) for t, d in d_hat if 0.40 < t < 0.51]
+    assert len(gap) == stats.coast_ticks == 7  # 0.415, 0.43, ..., 0.505; state 51 at 0.51
+    np.testing.assert_allclose(np.diff([t for t, _ in gap]), COAST_PERIODS / RATE_HZ, atol=1e-9)
+    assert len({d for _, d in gap}) == 1  # the state of tick 40, not a new measurement
+    assert [c.state_seq for c in bench.new_commands()].count(40) == 8
+    bench = realtime_bench(arm, 5.0)
+    bench.node.config = OperatorLoopConfig(duration_s=5.0, clock=ClockMode.REALTIME,
+                                           state_timeout_s=0.5)  # fmt: skip
+    with pytest.raises(TeleopError, match="no joint state received for 0.5 s"):
+        run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals[:30]))
+    limit = COAST_LIMIT_PERIODS / COAST_PERIODS  # coasts after the last state, at most
+    assert limit - 1 <= bench.node.stats.coast_ticks <= limit + 1
 
 
 def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):

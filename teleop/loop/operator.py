@@ -11,8 +11,10 @@ and ticks the controller on it (the paper's
   path delays it) and the command leaves at t_k;
 * realtime (:func:`run_realtime`): on each arrival it takes the newest state queued (the ones it
   supersedes are counted as ``skipped_states``) and ticks at t = its clock − the clock at the
-  first state; the command is committed at its true send time, after the compute time, so the
-  held-input history holds true send times.
+  first state, and with no state :data:`COAST_PERIODS` periods after its last tick it ticks
+  on the state it holds (up to :data:`COAST_LIMIT_PERIODS` after the last state); the command
+  is committed at its true send time, after the compute time, so the held-input history holds
+  true send times.
 
 Measurement instants: the plant stamps each state with its own clock, so the operator knows a
 state's age at a tick (the tick time minus the stamp) up to the offset between the two clocks.
@@ -115,6 +117,20 @@ from teleop.transport.signals import shielded
 START_TOLERANCE_RAD = 0.01
 """Realtime: a first pose farther than this from the reference's start gets a move to it."""
 
+COAST_PERIODS = 1.5
+"""Realtime: with no state this many command periods after the last tick, the loop ticks on
+the state it holds (a coast tick, counted in ``coast_ticks``), so that the commands keep their
+rate while states come late or in bursts (a jittery or stalled state path). The held state is
+taken at its measurement instant, so the prediction covers the longer time, and D̂ takes no
+step on it (no new measurement: :mod:`teleop.control.controller`). Before, with 40-ms state
+jitter, fewer than half of a realtime run's ticks ran."""
+
+COAST_LIMIT_PERIODS = 20.0
+"""Realtime: the loop coasts for at most this many command periods after the last state came
+(0.2 s at 100 Hz); then it waits for one. Commanding on an ever older state is open-loop
+control: once the states stop (a dead link or plant), the plant's watchdog is to hold the arm,
+not the operator to keep driving it."""
+
 OVERLOAD_PERIODS = 2.0
 """Realtime: a tick that comes more than this many periods after the previous one (the loop
 stalled) is overloaded: D̂ does not adapt on it (the replay would fit the delays of a loop that
@@ -173,6 +189,8 @@ class OperatorStats:
     ``ticks``; in lockstep answered with a NoCommand).
     ``overload_ticks``: realtime ticks on which D̂ did not adapt because the loop had stalled
     (:data:`OVERLOAD_PERIODS`); in ``ticks``.
+    ``coast_ticks``: realtime ticks on the state held, none having come for
+    :data:`COAST_PERIODS` periods; in ``ticks`` (or ``hold_ticks``).
     ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
     operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
@@ -185,6 +203,7 @@ class OperatorStats:
     deadline_misses: int = 0
     hold_ticks: int = 0
     overload_ticks: int = 0
+    coast_ticks: int = 0
     plant_restarts: int = 0
     reentry_times_s: list[float] = field(default_factory=list)
     compute_times_s: list[float] = field(default_factory=list)
@@ -202,6 +221,7 @@ class OperatorStats:
             "deadline_misses": self.deadline_misses,
             "hold_ticks": self.hold_ticks,
             "overload_ticks": self.overload_ticks,
+            "coast_ticks": self.coast_ticks,
             "plant_restarts": self.plant_restarts,
             "reentries": len(self.reentry_times_s),
             "reentry_times_s": list(self.reentry_times_s),
@@ -570,18 +590,34 @@ def _compute_keywords(cls: type) -> frozenset[str]:
 
 
 def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
-    """Tick on each arrival of states, on the newest, until the scenario's duration.
+    """Tick on each arrival of states, on the newest, until the scenario's duration; with no
+    state :data:`COAST_PERIODS` periods after the last tick, tick on the state held, for up to
+    :data:`COAST_LIMIT_PERIODS` after the last state came.
 
     Raises:
-        TeleopError: no state for ``state_timeout_s``.
+        TeleopError: nothing received for ``state_timeout_s``.
     """
     cfg, clock = node.config, node.clock
+    period = cfg.controller.period_s
     origin_s = 0.0  # the operator clock at the first state is t = 0
+    heard_s = clock.now_s()  # when the last sample came
+    last_tick_s: float | None = None  # the operator clock at the last tick
     while not node.done:
-        sample = inbox.get(cfg.state_timeout_s)
-        if sample is None:
-            raise TeleopError(f"no joint state received for {cfg.state_timeout_s:g} s")
-        taken = False
+        wait = cfg.state_timeout_s - (clock.now_s() - heard_s)
+        coasting = (
+            last_tick_s is not None and clock.now_s() - heard_s < COAST_LIMIT_PERIODS * period
+        )
+        if coasting:
+            wait = min(wait, last_tick_s + COAST_PERIODS * period - clock.now_s())
+        sample = inbox.get(max(wait, 0.0))
+        coast = sample is None
+        if coast:
+            if clock.now_s() - heard_s >= cfg.state_timeout_s:
+                raise TeleopError(f"no joint state received for {cfg.state_timeout_s:g} s")
+            taken = coasting  # the state held, again
+        else:
+            heard_s = clock.now_s()
+            taken = False
         while sample is not None:
             if sample.key == node.keys.plant_status:
                 node.on_status(sample.payload)
@@ -601,6 +637,8 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
             break
         with shielded():  # a command published is counted before a stop takes effect
             node.tick(t, sent_at_s=lambda t=t, o=origin_s: max(clock.now_s() - o, t + 1e-9))
+            node.stats.coast_ticks += coast
+        last_tick_s = clock.now_s()
 
 
 def run_lockstep(node: OperatorNode, inbox: Inbox) -> None:
