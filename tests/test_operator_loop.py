@@ -402,7 +402,8 @@ class ScriptedInbox:
     its timeout if that comes first (as a blocking wait would), ``get_nowait`` hands over only
     what has arrived by now."""
 
-    def __init__(self, clock: SimClock, arrivals: list[tuple[float, bytes]]) -> None:
+    def __init__(self, clock: SimClock, arrivals: list[tuple]) -> None:
+        """``arrivals``: (t, payload) of states, or (t, payload, key) of another key's."""
         self.clock, self.arrivals = clock, list(reversed(arrivals))
 
     def get(self, timeout_s: float | None) -> Sample | None:
@@ -411,14 +412,14 @@ class ScriptedInbox:
             if timeout_s is not None:
                 self.clock.advance_to(now + timeout_s)
             return None
-        t, payload = self.arrivals.pop()
+        t, payload, *key = self.arrivals.pop()
         self.clock.advance_to(max(t, now))
-        return Sample(KEYS.state, payload, t)
+        return Sample(key[0] if key else KEYS.state, payload, t)
 
     def get_nowait(self) -> Sample | None:
         if self.arrivals and self.arrivals[-1][0] <= self.clock.now_s():
-            t, payload = self.arrivals.pop()
-            return Sample(KEYS.state, payload, t)
+            t, payload, *key = self.arrivals.pop()
+            return Sample(key[0] if key else KEYS.state, payload, t)
         return None
 
 
@@ -480,8 +481,13 @@ def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
     bench = realtime_bench(arm, 5.0)
     bench.node.config = OperatorLoopConfig(duration_s=5.0, clock=ClockMode.REALTIME,
                                            state_timeout_s=0.5)  # fmt: skip
+    status = encode(PlantStatus(seq=0, t_s=0.0, wall_s=0.0, mode="ACTIVE", hold_reason="",
+                                received=0, applied=0, stale=0, out_of_order=0, invalid=0,
+                                held=0, future=0, clamped=0, last_applied_seq=-1))  # fmt: skip
+    statuses = [(0.3 + 0.05 * i, status, KEYS.plant_status) for i in range(8)]  # to 0.65 s
     with pytest.raises(TeleopError, match="no joint state received for 0.5 s"):
-        run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals[:30]))
+        run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals[:30] + statuses))
+    assert bench.clock.now_s() >= 0.65 + 0.5  # the statuses kept it waiting, not coasting
     limit = COAST_LIMIT_PERIODS / COAST_PERIODS  # coasts after the last state, at most
     assert limit - 1 <= bench.node.stats.coast_ticks <= limit + 1
 

@@ -592,7 +592,7 @@ def _compute_keywords(cls: type) -> frozenset[str]:
 def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
     """Tick on each arrival of states, on the newest, until the scenario's duration; with no
     state :data:`COAST_PERIODS` periods after the last tick, tick on the state held, for up to
-    :data:`COAST_LIMIT_PERIODS` after the last state came.
+    :data:`COAST_LIMIT_PERIODS` after the last state was taken (a PlantStatus does not count).
 
     Raises:
         TeleopError: nothing received for ``state_timeout_s``.
@@ -601,18 +601,19 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
     period = cfg.controller.period_s
     origin_s = 0.0  # the operator clock at the first state is t = 0
     heard_s = clock.now_s()  # when the last sample came
+    state_s = heard_s  # when the last state was taken
     last_tick_s: float | None = None  # the operator clock at the last tick
     while not node.done:
         wait = cfg.state_timeout_s - (clock.now_s() - heard_s)
         coasting = (
-            last_tick_s is not None and clock.now_s() - heard_s < COAST_LIMIT_PERIODS * period
+            last_tick_s is not None and clock.now_s() - state_s < COAST_LIMIT_PERIODS * period
         )
         if coasting:
             wait = min(wait, last_tick_s + COAST_PERIODS * period - clock.now_s())
         sample = inbox.get(max(wait, 0.0))
         coast = sample is None
         if coast:
-            if clock.now_s() - heard_s >= cfg.state_timeout_s:
+            if clock.now_s() - heard_s >= cfg.state_timeout_s - TIME_TOL_S:  # (float waits)
                 raise TeleopError(f"no joint state received for {cfg.state_timeout_s:g} s")
             taken = coasting  # the state held, again
         else:
@@ -624,7 +625,8 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
             else:
                 if taken:
                     node.stats.skipped_states += 1
-                taken = node.absorb(sample.payload) or taken
+                if node.absorb(sample.payload):
+                    taken, state_s = True, clock.now_s()
             sample = inbox.get_nowait()
         if node.done or not taken:
             continue
