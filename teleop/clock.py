@@ -17,6 +17,10 @@ DEFAULT_RATE_HZ = 100.0
 """The command rate of the paper's experiments, in [Hz]: the controller's, the plant's state rate
 and the lockstep tick rate all default to it."""
 
+TIME_TOL_S = 1e-9
+"""Two instants closer than this are the same one, in [s]: the float rounding of tick times
+(k / rate, k / rate + D̂) and of the waits computed from them."""
+
 
 class ClockMode(enum.StrEnum):
     """How a run's processes keep time."""

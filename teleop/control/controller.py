@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from teleop.clock import DEFAULT_RATE_HZ
+from teleop.clock import DEFAULT_RATE_HZ, TIME_TOL_S
 from teleop.control.estimator import (
     EstimatorConfig,
     normalized_gradient_step,
@@ -64,8 +64,6 @@ MAX_MEASUREMENT_LAG_S = 2.0
 """The longest a state may have been measured before its tick, in [s] (``measured_at_s``): the
 input and state histories reach this much further back, for the prediction and the replay from
 a state that old."""
-TIME_TOL_S = 1e-9
-"""Instants closer than this are the same one, in [s] (float rounding of tick times)."""
 
 
 class ControllerMode(enum.StrEnum):

@@ -66,6 +66,7 @@ from teleop.settings.flags import flag
 from teleop.settings.link import apply_settings, settings_of, wire_settings
 from teleop.stats import MAX_SAMPLES, summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
+from teleop.transport.placement import runs_realtime_policy
 from teleop.transport.signals import shielded
 from teleop.transport.wakeup import tighten_timer_slack
 
@@ -602,10 +603,7 @@ def spin_pause() -> Callable[[], None]:
     which lets the GIL go but keeps the CPU (there a ``sched_yield`` can hand the CPU to a busy
     task, the operator's tick for one, for a whole time slice). Both release the GIL.
     """
-    policy = getattr(os, "sched_getscheduler", None)
-    if policy is not None and policy(0) in (os.SCHED_FIFO, os.SCHED_RR):
-        return os.sched_yield
-    return _sleep0
+    return os.sched_yield if runs_realtime_policy() else _sleep0
 
 
 def _sleep0() -> None:

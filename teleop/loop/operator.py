@@ -83,10 +83,9 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.clock import Clock, ClockMode
+from teleop.clock import TIME_TOL_S, Clock, ClockMode
 from teleop.control.controller import (
     MAX_MEASUREMENT_LAG_S,
-    TIME_TOL_S,
     ControllerConfig,
     DelayAdaptiveController,
     controller_class,
@@ -543,9 +542,8 @@ class OperatorNode:
         """The stats, the end reason, the per-tick sequence numbers and whether the controller
         took the states' measurement instants (``measured_at``: to join the truth,
         :func:`teleop.loop.recorder.join_truth`)."""
-        cls = type(self.controller) if self.controller is not None else None
-        if cls is None:
-            cls = controller_class(self.config.controller)
+        ctrl = self.controller
+        cls = type(ctrl) if ctrl is not None else controller_class(self.config.controller)
         return {
             **self.stats.summary(),
             "end_reason": self.end_reason,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop.clock import DEFAULT_RATE_HZ, Clock, ClockMode
+from teleop.clock import DEFAULT_RATE_HZ, TIME_TOL_S, Clock, ClockMode
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.loop.lockstep import LOCKSTEP_TIMEOUT_S, serve_lockstep, tick_count
 from teleop.messages import (
@@ -48,8 +48,6 @@ from teleop.stats import MAX_SAMPLES, summary
 from teleop.transport.base import Inbox, Queries, Sample, Transport, waiting
 from teleop.transport.signals import shielded
 
-#: Tolerance when comparing plant times on a grid, in [s] (as BREAKPOINT_TOL_S in the plant).
-TIME_TOL_S = 1e-9
 #: Most commands taken from the inbox per physics step (the rest wait for the next step).
 MAX_DRAIN = 256
 #: Capacity of the command inbox.

@@ -125,12 +125,17 @@ def isolate_thread(cpu: int, flag: str = "--control-cpu") -> frozenset[int]:
     return rest
 
 
+def runs_realtime_policy() -> bool:
+    """Whether the calling thread runs under a real-time policy (SCHED_FIFO or SCHED_RR)."""
+    get = getattr(os, "sched_getscheduler", None)
+    return get is not None and get(0) in (os.SCHED_FIFO, os.SCHED_RR)
+
+
 def _normal_policy() -> None:
     """Put the calling thread under the normal policy if it runs under a real-time one (one
     inherited from whatever started the process): Linux throttles a busy-waiting real-time
     thread (module docstring). Lowering a policy needs no privilege."""
-    get = getattr(os, "sched_getscheduler", None)
-    if get is not None and get(0) in (os.SCHED_FIFO, os.SCHED_RR):
+    if runs_realtime_policy():
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
@@ -227,4 +232,5 @@ __all__ = [
     "parse_cpus",
     "parse_priority",
     "priority_unavailable",
+    "runs_realtime_policy",
 ]
