@@ -47,6 +47,8 @@
         "delay_s=0.9",
         "--report",
         "/app/recordings/paper-under-compose/link_report.json",
+        "--states",
+        "direct",
         "--prefix",
         "teleop/baxter"
       ],
@@ -100,6 +102,8 @@
         "/app/recordings/paper-under-compose/operator_timeseries.csv",
         "--stats",
         "/app/recordings/paper-under-compose/operator_stats.json",
+        "--states",
+        "direct",
         "--prefix",
         "teleop/baxter"
       ],

@@ -60,9 +60,10 @@ def nominal_tau(arm) -> float:
 class Rig:
     """The processes of one run and the watcher, with the steps the faults are made of."""
 
-    def __init__(self, procs: Procs, port: int, watcher: Watcher, tmp) -> None:
+    def __init__(self, procs: Procs, port: int, watcher: Watcher, tmp, states: str = "link"):
         self.procs, self.port, self.w, self.tmp = procs, port, watcher, tmp
         self.n = {"plant": 0, "link": 0, "operator": 0}
+        self.states = ("--states", states)  # the link's and the operator's
 
     def _name(self, role: str) -> str:
         self.n[role] += 1
@@ -82,14 +83,16 @@ class Rig:
     def link(self, listen: int, connect: tuple[int, ...]):
         name = self._name("link")
         return self.procs.start(
-            "link", "--set", f"delay_s={DELAY}", "--report", str(self.tmp / f"{name}.json"),
+            "link", *self.states, "--set", f"delay_s={DELAY}",
+            "--report", str(self.tmp / f"{name}.json"),
             "--listen", ep(self.port + listen), *self._connect(connect), name=name,
         )  # fmt: skip
 
     def operator(self, listen: int, connect: tuple[int, ...]):
         name = self._name("operator")
         return self.procs.start(
-            "operator", *SCENARIO, "--repeat", "5", "--stats", str(self.tmp / f"{name}.json"),
+            "operator", *self.states, *SCENARIO, "--repeat", "5",
+            "--stats", str(self.tmp / f"{name}.json"),
             "--listen", ep(self.port + listen), *self._connect(connect), name=name,
         )  # fmt: skip
 
@@ -237,3 +240,35 @@ def test_link_then_plant_killed_and_restarted(tmp_path, arm, nominal_tau):
     # operator coasts on the state it holds for up to COAST_LIMIT_PERIODS (no new state)
     assert 0 <= lost <= 3 + report["coast_ticks"], (lost, report["coast_ticks"])
     check_plant(bed.report("plant2"), arm, w)
+
+
+def test_link_killed_and_restarted_under_direct_states(tmp_path, arm, nominal_tau):
+    """The states straight from the plant (``--states direct``): they keep coming while the
+    link is away, and the operator, which sees the link's token go, stops sending at once
+    (not only once the plant holds); with the new link it runs again after the re-arm. Every
+    command is accounted for: the link withdraws its token before it stops taking them."""
+    port = free_block(TRIO_PORTS)
+    with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
+        w = Watcher(session)
+        bed = Rig(procs, port, w, tmp_path, states="direct")
+        _, link1, op = bed.start()
+        procs.stop(link1, sig=signal.SIGTERM)
+        bed.held()
+        link2 = bed.link(4, (0, 2))
+        since = len(w.states)
+        bed.running_for(0.3)
+        bed.rearm(0)
+        bed.reentry_peaks("link killed, restarted (states direct)", since, arm, nominal_tau)
+        procs.stop(op)
+        procs.stop(link2)
+        procs.stop(procs.sup.children["plant1"])
+    report = bed.report("operator1")
+    assert report["states"] == "direct" and report["link_losses"] == 1
+    assert report["link_wait_states"] > 0  # states came while no link ran
+    links = [check_link(bed.report(f"link{i}")) for i in (1, 2)]
+    for i in (1, 2):
+        assert bed.report(f"link{i}")["channels"]["state"]["submitted"] == 0
+    lost = report["ticks"] - sum(c["submitted"] for c in links)
+    print(f"direct states: {lost} commands lost, {report['link_wait_states']} states waited")
+    assert 0 <= lost <= 3, (lost, report["coast_ticks"])  # only those on their way
+    check_plant(bed.report("plant1"), arm, w)

@@ -108,6 +108,9 @@ def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["rt_priority"] == (dict(RT_PRIORITIES) if may else None)
     assert m["control_cpu"] is None
+    # no state impairment: the states go straight from the plant to the operator
+    assert m["operator"]["states"] == m["link"]["states"] == "direct"
+    assert m["link"]["channels"]["state"]["submitted"] == 0
     assert m["hold_share"] <= 0.3, m["hold_share"]
     d_eff = m["delay_realized_mean_s"]
     assert d_eff is not None and abs(d_eff - 0.9) < 0.005
@@ -150,6 +153,7 @@ def test_g_a_jittery_state_path_in_realtime_does_not_run_the_estimate_away(tmp_p
     assert m["hold_share"] <= 0.3, m["hold_share"]
     assert m["rms_error_last3s_rad"] <= 0.05
     assert m["operator"]["coast_ticks"] > 0
+    assert m["operator"]["states"] == m["link"]["states"] == "link"  # the link impairs them
     # the link's 0.9 s plus what the processes add (see test_b)
     assert -0.002 <= m["delay_final_s"] - m["delay_realized_mean_s"] <= 0.05
 

@@ -492,6 +492,53 @@ def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
     assert limit - 1 <= bench.node.stats.coast_ticks <= limit + 1
 
 
+class ScriptedPresence:
+    """A link's liveliness token, away over the given [start, end) intervals of the clock."""
+
+    def __init__(self, clock: SimClock, away: list[tuple[float, float]]) -> None:
+        self.clock, self.away = clock, away
+
+    @property
+    def alive(self) -> bool:
+        now = self.clock.now_s()
+        return not any(a <= now < b for a, b in self.away)
+
+    @property
+    def losses(self) -> int:
+        return sum(a <= self.clock.now_s() for a, _ in self.away)
+
+
+def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm):
+    """States straight from the plant (``--states direct``) keep coming while the link is away;
+    the loop takes them but sends nothing (its commands would reach no one), and does not
+    coast; once the link is back it ticks again, D̂ not adapting on the first tick (the loop
+    had stopped). Away from the start, the run starts when the link comes. Away for
+    ``state_timeout_s``: one line."""
+    from teleop.errors import TeleopError
+    from teleop.loop.operator import run_realtime
+
+    bench = realtime_bench(arm, 1.0)
+    arrivals = [(k / RATE_HZ, joint_state(k, wobble(k))) for k in range(120)]
+    link = ScriptedPresence(bench.clock, [(0.0, 0.055), (0.295, 0.445)])
+    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link)
+    stats = bench.node.stats
+    sent = [c.state_seq for c in bench.new_commands()]
+    assert sent[0] == 6 and not set(sent) & set(range(30, 45)), sent
+    assert sent == [*range(6, 30), *range(45, 45 + len(sent) - 24)]  # no coasting meanwhile
+    assert stats.link_wait_states == 6 + 15 and stats.link_losses == 2
+    assert stats.coast_ticks == 0 and stats.overload_ticks == 1
+    assert bench.node.report()["link_wait_states"] == 21
+
+    bench = realtime_bench(arm, 5.0)
+    bench.node.config = OperatorLoopConfig(duration_s=5.0, clock=ClockMode.REALTIME,
+                                           state_timeout_s=0.3)  # fmt: skip
+    link = ScriptedPresence(bench.clock, [(0.5, 10.0)])
+    with pytest.raises(TeleopError, match="no link: its liveliness token away for 0.3 s"):
+        run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link)
+    # seen last with state 49 at 0.49 s; the states kept coming: the link's absence ended it
+    assert bench.clock.now_s() == pytest.approx(0.49 + 0.3)
+
+
 def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):
     """The plant holds before the first command (a restarted operator meets a held plant): each
     held state is a hold tick, and the run starts with the first state that is not held."""
@@ -609,6 +656,8 @@ def test_the_truth_of_a_controller_that_takes_measurement_instants(arm):
     assert node.report()["measured_at"] is True  # the built-in controller takes them
     with pytest.raises(ValueError, match="8 ticks, 7 command seqs"):
         join_truth(trace, {**report, "command_seq": list(range(7))}, command, state)
+    direct = join_truth(trace, {**report, "states": "direct"}, command, {}).delay_true_s
+    np.testing.assert_array_equal(direct, np.full(n, 0.5))  # no link on the state path
 
 
 class _NoInstants(DelayAdaptiveController):

@@ -18,7 +18,7 @@ from dataclasses import replace
 from teleop.clock import ClockMode, WallClock
 from teleop.errors import DecodeError
 from teleop.loop.link import COMMAND, STATE, LinkNode, run_lockstep, run_realtime
-from teleop.messages import Keys, LinkControl
+from teleop.messages import Keys, LinkControl, StateRoute
 from teleop.settings.flags import add_flags, build
 from teleop.settings.link import config_from_settings, parse_assignments, resolve_trace_file
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
@@ -149,9 +149,11 @@ def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> 
     transport = ZenohTransport(session, clock, qos)
     node = LinkNode(config.loop, keys, transport, clock)
     lockstep = config.loop.clock is ClockMode.LOCKSTEP
-    for key in (
+    carries_states = config.states is StateRoute.LINK
+    outputs = (
         (keys.command_lockstep, keys.state_lockstep) if lockstep else (keys.command, keys.state)
-    ):
+    )
+    for key in outputs[: 2 if carries_states else 1]:
         transport.publisher(key)  # declared before the token: the peers see them at once
     queries = transport.queryable(keys.link_control)
     if lockstep:
@@ -160,7 +162,9 @@ def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> 
         def loop() -> None:
             run_lockstep(node, inbox, queries)
     else:  # each arrival is taken on its subscriber's callback thread (teleop.loop.link)
-        channel = {keys.command_raw: COMMAND, keys.state_raw: STATE}
+        channel = {keys.command_raw: COMMAND}
+        if carries_states:
+            channel[keys.state_raw] = STATE
         transport.listen(list(channel), lambda key, payload: node.arrive(channel[key], payload))
 
         def loop() -> None:
@@ -176,8 +180,11 @@ def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> 
     except Exception as exc:  # not ours (a network error, a bug): still report, then fail
         print(f"teleop link: {type(exc).__name__}: {zenoh_error_line(str(exc))}", file=sys.stderr)
         error = exc
+    # The token goes first: an operator that takes its states from the plant (--states
+    # direct) stops sending before the link stops taking its commands.
+    transport.withdraw(keys.link_alive)
     node.stop()  # arrivals from now on are not taken: the report's counts stay put
-    report = node.report()
+    report = {**node.report(), "states": config.states.value}
     cmd = report["channels"][COMMAND]
     print(
         f"teleop link: stopped; commands submitted {cmd['submitted']}, delivered "

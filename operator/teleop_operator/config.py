@@ -8,6 +8,7 @@ from pathlib import Path
 from teleop.clock import ClockMode
 from teleop.errors import ConfigError
 from teleop.experiment.scenario import Scenario
+from teleop.messages import DEFAULT_STATE_ROUTE, StateRoute
 from teleop.settings.flags import flag
 
 
@@ -27,6 +28,9 @@ class OperatorProcessConfig:
         control_cpu: Realtime: run the control loop on this CPU alone, busy-waiting for states
             (:mod:`teleop.transport.placement`); the process's other threads run on its other
             CPUs. None: the loop sleeps while it waits, wherever the system puts it.
+        states: Realtime: take the states from the link (``state``) or directly from the
+            plant (``state/raw``, for a link started with ``--states direct``); directly, it
+            ticks only while the link's liveliness token is declared.
     """
 
     scenario: Scenario = field(default_factory=Scenario)
@@ -54,6 +58,15 @@ class OperatorProcessConfig:
         show_default="none: the loop sleeps while it waits",
     )
 
+    states: StateRoute = flag(
+        DEFAULT_STATE_ROUTE,
+        help="realtime: take the states from the link (state) or directly from the plant "
+        "(state/raw, for a link started with --states direct; ticks only while a link is up)",
+    )
+
     def __post_init__(self) -> None:
+        object.__setattr__(self, "states", StateRoute(self.states))
+        if self.states is StateRoute.DIRECT and self.clock is ClockMode.LOCKSTEP:
+            raise ConfigError("--states", "direct", "is for the realtime clock")
         if self.control_cpu is not None and self.clock is ClockMode.LOCKSTEP:
             raise ConfigError("--control-cpu", self.control_cpu, "is for the realtime clock")

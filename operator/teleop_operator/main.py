@@ -17,7 +17,7 @@ from teleop.clock import ClockMode, WallClock
 from teleop.errors import ConfigError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
-from teleop.messages import Keys
+from teleop.messages import Keys, StateRoute
 from teleop.settings.flags import add_flags, given, with_values
 from teleop.settings.one_line import one_line_errors, zenoh_error_line
 from teleop.settings.outputs import check_writable
@@ -35,7 +35,8 @@ from teleop.transport.zenoh_io import (
 from teleop_operator.config import OperatorProcessConfig
 
 DESCRIPTION = (
-    "Subscribes to <prefix>/state (realtime) or <prefix>/state/lockstep (lockstep), runs one "
+    "Subscribes to <prefix>/state (realtime; <prefix>/state/raw with --states direct) or "
+    "<prefix>/state/lockstep (lockstep), runs one "
     "controller step per tick (in realtime on the newest state), publishes <prefix>/cmd/raw and "
     "<prefix>/telemetry/controller. The scenario flags are those of `teleop experiment` (the "
     "link flags are ignored: the link sets the true delay). Also: python -m teleop_operator."
@@ -115,8 +116,10 @@ def run_command(args: argparse.Namespace) -> int:
         }
         transport = ZenohTransport(session, clock, qos)
         node = OperatorNode(arm, trajectory, loop_config, keys, transport, clock)
-        state_key = keys.state_lockstep if lockstep else keys.state
+        state_key = keys.state_lockstep if lockstep else keys.operator_states(config.states)
         subscribed = [state_key, keys.plant_status]
+        direct = config.states is StateRoute.DIRECT  # then the link's token tells it is there
+        link = transport.watch(keys.link_alive) if direct else None
         if config.control_cpu is None:
             inbox = transport.subscribe(subscribed)
         else:  # the control loop alone on its CPU, Zenoh's threads (and any other) off it
@@ -129,12 +132,12 @@ def run_command(args: argparse.Namespace) -> int:
         transport.announce(keys.operator_alive)
         try:
             stopped, error = run_to_stop(
-                lambda: (run_lockstep if lockstep else run_realtime)(node, inbox)
+                lambda: run_lockstep(node, inbox) if lockstep else run_realtime(node, inbox, link)
             )
         except Exception as exc:  # not ours (a network error, a bug): write what we have, fail
             stopped, error = f"error: {type(exc).__name__}: {zenoh_error_line(str(exc))}", exc
         end = stopped or node.end_reason or "duration"
-    summary = {**node.report(), "end_reason": end}
+    summary = {**node.report(), "end_reason": end, "states": config.states.value}
     if config.trace_path is not None and node.stats.ticks:
         node.write_trace(config.trace_path)
     if config.stats_path is not None:

@@ -11,6 +11,7 @@ from teleop.commands.experiment import HOLD_LIMIT, add_allow_hold
 from teleop.demo.plan import DemoOptions
 from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
+from teleop.messages import StateRoute
 from teleop.settings.flags import add_flags, build
 
 DESCRIPTION = (
@@ -80,6 +81,7 @@ def main(args: argparse.Namespace) -> int:
     check_feasible(arm, traj)
     duration = run_duration_s(s, traj)
     clock = opts.clock
+    states = plan.state_route(opts.states, clock, s.state_link)
     cpus_here = allowed_cpus()
     realtime = clock is ClockMode.REALTIME
     why_not_fifo = (
@@ -114,7 +116,12 @@ def main(args: argparse.Namespace) -> int:
         secure=args.secure,
         cpus=cpus,
         rt_priority=rt_priority,
+        states=states,
     )
+    if settings.states is StateRoute.DIRECT:
+        print("demo: the states go from the plant to the operator directly, the link carries "
+              "the commands (the state path has no impairment; --states link to pass them "
+              "through it)", file=sys.stderr)  # fmt: skip
     run_dir = settings.run_dir
     print(f"demo: {clock.value} {settings.name}, {duration:.2f} s of scenario; logs in "
           f"{run_dir / 'logs'}", file=sys.stderr)  # fmt: skip

@@ -21,7 +21,9 @@ from teleop.clock import ClockMode
 from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
-from teleop.messages.keys import DEFAULT_PREFIX
+from teleop.link import LinkConfig
+from teleop.loop.link import check_state_route
+from teleop.messages.keys import DEFAULT_PREFIX, DEFAULT_STATE_ROUTE, StateRoute
 from teleop.settings.flags import flag, to_argv
 from teleop.sim.dynamics import PlantConfig
 from teleop.sim.gate import GateConfig
@@ -42,6 +44,33 @@ VIEWER_NICENESS = 10
 #: The lockstep plant waits this long for the other three to come up (each loads the arm model)
 #: and then for each batch, in wall [s]: generous, for a loaded machine.
 LOCKSTEP_WAIT_S = 60.0
+
+
+class States(enum.StrEnum):
+    """How a realtime demo's states reach the operator (:class:`~teleop.messages.StateRoute`)."""
+
+    AUTO = "auto"
+    """Direct where the state path has no impairment (in realtime), else through the link."""
+    LINK = "link"
+    """Through the link, impaired or not."""
+    DIRECT = "direct"
+    """As the plant puts them (realtime, a state path with no impairment only)."""
+
+
+def state_route(states: States, clock: ClockMode, state_link: LinkConfig) -> StateRoute:
+    """The route ``--states`` gives: ``auto`` is direct in realtime with an unimpaired state
+    path (the link's copy of a state would only cost the link's CPU, the viewer's duplicates
+    and a hop of age), else through the link, as lockstep always is.
+
+    Raises:
+        ConfigError: ``direct`` in lockstep or with a state-path impairment.
+    """
+    if States(states) is States.AUTO:
+        direct = clock is ClockMode.REALTIME and state_link == LinkConfig()
+        return StateRoute.DIRECT if direct else StateRoute.LINK
+    route = StateRoute(states.value)
+    check_state_route(route, clock, state_link, "--state-link-set")
+    return route
 
 
 class Isolation(enum.StrEnum):
@@ -223,6 +252,12 @@ class DemoOptions:
         "never halt: the polling idle loop), through /dev/cpu_dma_latency; auto asks for 0 "
         "where this process may write it (root), off never asks (docs/performance.md)",
     )
+    states: States = flag(
+        States.AUTO,
+        help="realtime: how the states reach the operator: link (through the link's state "
+        "path) or direct (as the plant puts them: the link carries commands only; for a state "
+        "path with no impairment); auto: direct unless --state-link-set impairs it",
+    )
     print_compose: bool = flag(
         False, help="print docker-compose.yml (the same four processes in containers) and exit"
     )
@@ -251,6 +286,8 @@ class DemoSettings:
             fewer than 2: no placement.
         rt_priority: The plant and the link run under SCHED_FIFO at :data:`RT_PRIORITIES`
             (``--rt-priority``).
+        states: How the states reach the operator (``--states`` of the link and the
+            operator).
     """
 
     name: str
@@ -265,9 +302,12 @@ class DemoSettings:
     secure: Path | None = None
     cpus: frozenset[int] | None = None
     rt_priority: bool = False
+    states: StateRoute = DEFAULT_STATE_ROUTE
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clock", ClockMode(self.clock))
+        object.__setattr__(self, "states", StateRoute(self.states))
+        check_state_route(self.states, self.clock, self.scenario.state_link, "--state-link-set")
         if self.cpus is not None:
             object.__setattr__(self, "cpus", frozenset(self.cpus))
         if self.secure is not None:
@@ -356,6 +396,9 @@ def plan(settings: DemoSettings) -> list[ProcessSpec]:
             if role != "operator":
                 role_args[role] += ("--cpus", format_cpus(others))
         role_args["operator"] += ("--control-cpu", str(control))
+    if settings.states is StateRoute.DIRECT:
+        for role in ("link", "operator"):
+            role_args[role] += ("--states", settings.states.value)
     if settings.rt_priority:
         for role, priority in RT_PRIORITIES.items():
             role_args[role] += ("--rt-priority", str(priority))
@@ -382,6 +425,7 @@ def compose_settings() -> DemoSettings:
         clock=ClockMode.REALTIME,
         scenario=s,
         duration_s=run_duration_s(s, reference_for(s)),
+        states=state_route(States.AUTO, ClockMode.REALTIME, s.state_link),
     )
 
 

@@ -58,6 +58,7 @@ from teleop.messages import (
     LinkTelemetryBatch,
     NoCommand,
     StateBatch,
+    StateRoute,
     TorqueCommand,
     decode,
     encode,
@@ -140,6 +141,24 @@ class LinkLoopConfig:
     def state_seed(self) -> int:
         """Seed of the state-path model, independent of the command path's."""
         return int(np.random.SeedSequence(self.seed, spawn_key=(1,)).generate_state(1)[0])
+
+
+def check_state_route(
+    route: StateRoute, clock: ClockMode, state: LinkConfig, impairment_flag: str
+) -> None:
+    """Refuse states sent directly (:attr:`StateRoute.DIRECT`) in lockstep, where the link
+    is the protocol's hub, or with a state-path impairment, which only the link applies.
+
+    Raises:
+        ConfigError: naming ``--states`` (``impairment_flag``: the flag that set ``state``).
+    """
+    if route is StateRoute.DIRECT:
+        if clock is not ClockMode.REALTIME:
+            raise ConfigError("--states", "direct", "is for the realtime clock")
+        if state != LinkConfig():
+            raise ConfigError(
+                "--states", "direct", f"leaves the states alone: no {impairment_flag} with it"
+            )
 
 
 class PathStats:
@@ -681,6 +700,7 @@ __all__ = [
     "LinkLoopConfig",
     "LinkNode",
     "SpinMargin",
+    "check_state_route",
     "one_line",
     "run_lockstep",
     "run_realtime",

@@ -110,7 +110,7 @@ from teleop.messages import (
 from teleop.robot.arm import NQ, ArmModel
 from teleop.stats import summary
 from teleop.trajectory import JointTrajectory
-from teleop.transport.base import Inbox, Sample, Transport
+from teleop.transport.base import Inbox, Presence, Sample, Transport
 from teleop.transport.signals import shielded
 
 START_TOLERANCE_RAD = 0.01
@@ -193,6 +193,9 @@ class OperatorStats:
     ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
     operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
+    ``link_wait_states``: realtime with the states direct from the plant, states taken while
+    the link's liveliness token was away and not ticked on (no command would have reached the
+    plant); ``link_losses``: how many times it went away.
     """
 
     ticks: int = 0
@@ -204,6 +207,8 @@ class OperatorStats:
     overload_ticks: int = 0
     coast_ticks: int = 0
     plant_restarts: int = 0
+    link_wait_states: int = 0
+    link_losses: int = 0
     reentry_times_s: list[float] = field(default_factory=list)
     compute_times_s: list[float] = field(default_factory=list)
     state_ages_s: list[float] = field(default_factory=list)  # realtime: wall age at each tick
@@ -222,6 +227,8 @@ class OperatorStats:
             "overload_ticks": self.overload_ticks,
             "coast_ticks": self.coast_ticks,
             "plant_restarts": self.plant_restarts,
+            "link_wait_states": self.link_wait_states,
+            "link_losses": self.link_losses,
             "reentries": len(self.reentry_times_s),
             "reentry_times_s": list(self.reentry_times_s),
             "compute_time_p50_ms": cpu["median"],
@@ -587,24 +594,36 @@ def _compute_keywords(cls: type) -> frozenset[str]:
     return frozenset(takes)
 
 
-def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
+def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None) -> None:
     """Tick on each arrival of states, on the newest, until the scenario's duration; with no
     state :data:`COAST_PERIODS` periods after the last tick, tick on the state held, for up to
     :data:`COAST_LIMIT_PERIODS` after the last state was taken (a PlantStatus does not count).
 
+    Args:
+        node: The operator.
+        inbox: Its states and PlantStatus messages.
+        link: With the states direct from the plant (``--states direct``), the link's
+            liveliness: while its token is away the loop takes states but does not tick (its
+            commands would reach no one; counted in ``link_wait_states``). None: the states
+            come through the link, which a link that is away stops as well.
+
     Raises:
-        TeleopError: nothing received for ``state_timeout_s``.
+        TeleopError: nothing received for ``state_timeout_s``, or the link away that long.
     """
     cfg, clock = node.config, node.clock
     period = cfg.controller.period_s
     origin_s = 0.0  # the operator clock at the first state is t = 0
     heard_s = clock.now_s()  # when the last sample came
     state_s = heard_s  # when the last state was taken
+    link_s = heard_s  # when the link was last known to be there
     last_tick_s: float | None = None  # the operator clock at the last tick
     while not node.done:
         wait = cfg.state_timeout_s - (clock.now_s() - heard_s)
+        link_up = link is None or link.alive
         coasting = (
-            last_tick_s is not None and clock.now_s() - state_s < COAST_LIMIT_PERIODS * period
+            link_up
+            and last_tick_s is not None
+            and clock.now_s() - state_s < COAST_LIMIT_PERIODS * period
         )
         if coasting:
             wait = min(wait, last_tick_s + COAST_PERIODS * period - clock.now_s())
@@ -626,6 +645,17 @@ def run_realtime(node: OperatorNode, inbox: Inbox) -> None:
                 if node.absorb(sample.payload):
                     taken, state_s = True, clock.now_s()
             sample = inbox.get_nowait()
+        if link is not None:
+            node.stats.link_losses = link.losses
+            if link.alive:
+                link_s = clock.now_s()
+            else:
+                if clock.now_s() - link_s >= cfg.state_timeout_s - TIME_TOL_S:
+                    raise TeleopError(
+                        f"no link: its liveliness token away for {cfg.state_timeout_s:g} s"
+                    )
+                node.stats.link_wait_states += taken and not coast
+                continue
         if node.done or not taken:
             continue
         if node.controller is None:

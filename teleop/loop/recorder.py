@@ -25,7 +25,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from teleop.messages import JointState
+from teleop.messages import JointState, StateRoute
 from teleop.robot.arm import NQ
 from teleop.trace import RunTrace
 
@@ -98,11 +98,16 @@ def join_truth(
     The seqs come from the operator's report (``command_seq``, ``state_seq``); with its
     ``measured_at`` true, the state path's part is its least d(t) so far, restarting at each of
     ``reentry_times_s`` (the module's text). A tick whose command or state the link never saw
-    (a link restarted mid-run) gets NaN.
+    (a link restarted mid-run) gets NaN. With the report's ``states`` "direct" the states did
+    not pass the link: the state path's part is 0.
     """
     nan = float("nan")
     command = np.array([command_truth.get(c, nan) for c in operator_report["command_seq"]], float)
-    state = np.array([state_truth.get(s, nan) for s in operator_report["state_seq"]], float)
+    seqs = operator_report["state_seq"]
+    if operator_report.get("states") == StateRoute.DIRECT:
+        state = np.zeros(len(seqs))
+    else:
+        state = np.array([state_truth.get(s, nan) for s in seqs], float)
     if not len(command) == len(state) == len(trace.t_s):
         raise ValueError(
             f"{len(trace.t_s)} ticks, {len(command)} command seqs, {len(state)} state seqs"

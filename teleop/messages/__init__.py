@@ -13,7 +13,7 @@ use this package.
 
 from teleop.messages.codec import ENCODING, MAX_PAYLOAD_BYTES, SCHEMA_VERSION, decode, encode
 from teleop.messages.fields import NQ
-from teleop.messages.keys import Keys
+from teleop.messages.keys import DEFAULT_STATE_ROUTE, Keys, StateRoute
 from teleop.messages.schema import (
     CHANNELS,
     FATES,
@@ -41,6 +41,7 @@ from teleop.messages.schema import (
 
 __all__ = [
     "CHANNELS",
+    "DEFAULT_STATE_ROUTE",
     "ENCODING",
     "FATES",
     "LINK_OPS",
@@ -65,6 +66,7 @@ __all__ = [
     "PlantModel",
     "PlantStatus",
     "StateBatch",
+    "StateRoute",
     "NoCommand",
     "TorqueCommand",
     "decode",

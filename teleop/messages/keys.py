@@ -25,6 +25,7 @@ more chunks); subscribe to the exact key to get one of them.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from teleop.errors import ConfigError
@@ -34,6 +35,21 @@ _RESERVED = frozenset("*$?#")  # Zenoh wildcards and selector syntax
 
 #: The key-expression prefix every process and client uses unless told otherwise.
 DEFAULT_PREFIX = "teleop/baxter"
+
+
+class StateRoute(enum.StrEnum):
+    """Which way the plant's states reach a realtime operator."""
+
+    LINK = "link"
+    """Through the link's state path: ``state/raw`` → link → ``state``."""
+    DIRECT = "direct"
+    """As the plant puts them, on ``state/raw``: the link does not carry them. For a state path
+    with no impairment, whose copy through the link only costs a hop (the link's CPU, the
+    viewer's duplicates, a state's age)."""
+
+
+#: The route of the operator's and the link's ``--states`` flag unless told otherwise.
+DEFAULT_STATE_ROUTE = StateRoute.LINK
 
 
 @dataclass(frozen=True)
@@ -71,6 +87,10 @@ class Keys:
     def state(self) -> str:
         """JointState after the link's state path (the operator subscribes)."""
         return self._key("state")
+
+    def operator_states(self, route: StateRoute) -> str:
+        """The key a realtime operator takes its states from, by ``route``."""
+        return self.state_raw if StateRoute(route) is StateRoute.DIRECT else self.state
 
     @property
     def state_lockstep(self) -> str:

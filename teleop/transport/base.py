@@ -66,6 +66,31 @@ class Queries(Protocol):
         ...
 
 
+class Presence:
+    """Whether a liveliness token is declared, as the transport's watcher last heard.
+
+    Set from a transport thread, read by a loop: a bool attribute, nothing to lock.
+
+    Attributes:
+        alive: The token is declared now.
+        losses: How many times it went away (a process that died or closed its session).
+    """
+
+    def __init__(self) -> None:
+        self.alive = False
+        self.losses = 0
+
+    def declared(self) -> None:
+        """The token appeared."""
+        self.alive = True
+
+    def undeclared(self) -> None:
+        """The token went away."""
+        if self.alive:
+            self.losses += 1
+        self.alive = False
+
+
 class Transport(Protocol):
     """A loop's view of the network."""
 
@@ -87,6 +112,15 @@ class Transport(Protocol):
 
     def announce(self, key: str) -> None:
         """Declare a liveliness token on ``key`` for the transport's lifetime."""
+        ...
+
+    def withdraw(self, key: str) -> None:
+        """Undeclare the liveliness token :meth:`announce` declared on ``key``."""
+        ...
+
+    def watch(self, key: str) -> Presence:
+        """Follow whether a liveliness token on ``key`` is declared, for the transport's
+        lifetime."""
         ...
 
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from teleop.clock import Clock
-from teleop.transport.base import Sample
+from teleop.transport.base import Presence, Sample
 
 
 class MemoryInbox:
@@ -79,6 +79,7 @@ class MemoryBus:
         self._queryables: dict[str, MemoryQueries] = {}
         self.published: dict[str, int] = {}
         self.tokens: set[str] = set()
+        self._presences: dict[str, Presence] = {}
 
     # -- Transport --------------------------------------------------------------------------------
 
@@ -109,6 +110,21 @@ class MemoryBus:
     def announce(self, key: str) -> None:
         """Record a liveliness token."""
         self.tokens.add(key)
+        if key in self._presences:
+            self._presences[key].declared()
+
+    def watch(self, key: str) -> Presence:
+        """Whether a token on exactly ``key`` is announced (and not withdrawn)."""
+        presence = self._presences.setdefault(key, Presence())
+        if key in self.tokens:
+            presence.declared()
+        return presence
+
+    def withdraw(self, key: str) -> None:
+        """Take a liveliness token away (a process that died)."""
+        self.tokens.discard(key)
+        if key in self._presences:
+            self._presences[key].undeclared()
 
     # -- for drivers and tests -------------------------------------------------------------------
 

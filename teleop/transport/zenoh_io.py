@@ -42,7 +42,7 @@ from teleop.transport.acl import (
     secure_endpoint,
     tls_settings,
 )
-from teleop.transport.base import Sample
+from teleop.transport.base import Presence, Sample
 from teleop.transport.placement import (
     apply_cpus,
     apply_priority,
@@ -652,6 +652,7 @@ class ZenohTransport:
         self.qos = dict(qos or {})
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._keep: list[object] = []  # declared entities live as long as the transport
+        self._tokens: dict[str, zenoh.LivelinessToken] = {}  # by key, until withdrawn
 
     def publisher(self, key: str) -> zenoh.Publisher:
         """The publisher of ``key``, declared on first use with its QoS."""
@@ -722,7 +723,28 @@ class ZenohTransport:
 
     def announce(self, key: str) -> None:
         """Declare a liveliness token on ``key``."""
-        self._keep.append(self.session.liveliness().declare_token(key))
+        self._tokens[key] = self.session.liveliness().declare_token(key)
+
+    def withdraw(self, key: str) -> None:
+        """Undeclare the liveliness token on ``key``, if this transport declared one."""
+        token = self._tokens.pop(key, None)
+        if token is not None:
+            token.undeclare()
+
+    def watch(self, key: str) -> Presence:
+        """Follow the liveliness token on ``key`` (one already declared is reported at once:
+        ``history``); a killed process's token goes within milliseconds, a stalled one's when
+        its session's lease expires (docs/transport.md)."""
+        presence = Presence()
+
+        def on(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                presence.declared()
+            else:
+                presence.undeclared()
+
+        self._keep.append(self.session.liveliness().declare_subscriber(key, on, history=True))
+        return presence
 
 
 class ZenohQuery:

@@ -1,0 +1,91 @@
+"""``--states``: the states through the link, or straight from the plant to the operator.
+
+The demo's ``auto`` sends them directly where the state path has no impairment (realtime only);
+the link and the operator are told with the same flag. Each impossible combination is one line
+and exit 2. The processes themselves over Zenoh: ``test_fault_processes.py`` (the link killed
+and restarted under a direct state path) and ``test_networked.py`` (the realtime demo).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from teleop.clock import ClockMode
+from teleop.demo.plan import DemoSettings, States, plan, state_route
+from teleop.errors import ConfigError
+from teleop.experiment.scenario import Scenario
+from teleop.link import LinkConfig
+from teleop.messages import Keys, StateRoute
+from teleop.settings.link import config_from_settings
+
+IMPAIRED = config_from_settings({"delay_s": 0.05})
+
+
+def test_auto_is_direct_in_realtime_without_a_state_impairment():
+    rt, ls = ClockMode.REALTIME, ClockMode.LOCKSTEP
+    assert state_route(States.AUTO, rt, LinkConfig()) is StateRoute.DIRECT
+    assert state_route(States.AUTO, rt, IMPAIRED) is StateRoute.LINK
+    assert state_route(States.AUTO, ls, LinkConfig()) is StateRoute.LINK
+    assert state_route(States.LINK, rt, LinkConfig()) is StateRoute.LINK
+    assert state_route(States.DIRECT, rt, LinkConfig()) is StateRoute.DIRECT
+
+
+def test_the_plan_tells_the_link_and_the_operator_and_no_one_else(tmp_path: Path):
+    def args(states: StateRoute) -> dict[str, tuple[str, ...]]:
+        s = DemoSettings(name="x", out_dir=tmp_path, clock=ClockMode.REALTIME,
+                         scenario=Scenario(), duration_s=1.0, states=states)  # fmt: skip
+        return {spec.role: spec.args for spec in plan(s)}
+
+    direct, link = args(StateRoute.DIRECT), args(StateRoute.LINK)
+    for role in ("link", "operator"):
+        i = direct[role].index("--states")
+        assert direct[role][i + 1] == "direct"
+        assert "--states" not in link[role]  # the processes' default: through the link
+    for role in ("plant", "viewer"):
+        assert "--states" not in direct[role]
+
+
+def test_the_operator_takes_the_key_of_its_route():
+    keys = Keys("p")
+    assert keys.operator_states(StateRoute.DIRECT) == "p/state/raw"
+    assert keys.operator_states(StateRoute.LINK) == "p/state"
+
+
+@pytest.mark.parametrize("clock", [ClockMode.LOCKSTEP])
+def test_demo_settings_refuse_direct_states_where_they_cannot_be(tmp_path: Path, clock):
+    with pytest.raises(ConfigError, match="realtime"):
+        DemoSettings(name="x", out_dir=tmp_path, clock=clock, scenario=Scenario(),
+                     duration_s=1.0, states=StateRoute.DIRECT)  # fmt: skip
+    with pytest.raises(ConfigError, match="no --state-link-set"):
+        DemoSettings(name="x", out_dir=tmp_path, clock=ClockMode.REALTIME,
+                     scenario=Scenario(state_link=IMPAIRED), duration_s=1.0,
+                     states=StateRoute.DIRECT)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "args, line",
+    [
+        (["link", "--states", "direct", "--state-set", "delay_s=0.05"],
+         "teleop link: error: --states='direct': leaves the states alone: no --state-set with it"),
+        (["link", "--states", "direct", "--clock", "lockstep"],
+         "teleop link: error: --states='direct': is for the realtime clock"),
+        (["operator", "--states", "direct", "--clock", "lockstep"],
+         "teleop operator: error: --states='direct': is for the realtime clock"),
+        (["demo", "--states", "direct", "--state-link-set", "delay_s=0.05"],
+         "teleop demo: error: --states='direct': leaves the states alone: no --state-link-set "
+         "with it"),
+        (["demo", "--states", "direct", "--clock", "lockstep"],
+         "teleop demo: error: --states='direct': is for the realtime clock"),
+        (["operator", "--states", "sideways"], "invalid choice: 'sideways'"),
+    ],
+)  # fmt: skip
+def test_impossible_routes_are_one_line_and_exit_2(tmp_path: Path, args, line):
+    r = subprocess.run([sys.executable, "-m", "teleop.cli", *args], capture_output=True,
+                       text=True, timeout=60, cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2, r
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and line in lines[0], r.stderr
