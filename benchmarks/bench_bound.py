@@ -14,8 +14,9 @@ gradient's tick ÷ the identity's; then the realtime demo at 100 and 200 Hz, as
 parts), unless ``--no-realtime``.
 
 Usage: ``.venv/bin/python benchmarks/bench_bound.py [--repeat N] [--no-realtime]
-[--isolate auto|on|off] [--priority auto|on|off] [--cpu-latency auto|off|US]`` (the realtime
-demos' flags; each defaults to the demo's own, ``auto``).
+[--isolate auto|on|off] [--priority auto|on|off] [--cpu-latency auto|off|US]
+[--states auto|link|direct]`` (the realtime demos' flags; each defaults to the demo's own,
+``auto``).
 """
 
 from __future__ import annotations
@@ -275,12 +276,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="paper-under runs to time (best)")
     ap.add_argument("--no-exact", action="store_true", help="skip the exact-gradient comparison")
     ap.add_argument("--no-realtime", action="store_true", help="skip the realtime demos")
-    ap.add_argument("--isolate", default="auto", choices=("auto", "on", "off"),
-                    help="the realtime demos' --isolate (default: auto)")  # fmt: skip
-    ap.add_argument("--priority", default="auto", choices=("auto", "on", "off"),
-                    help="the realtime demos' --priority (default: auto)")  # fmt: skip
-    ap.add_argument("--cpu-latency", default="auto", metavar="auto|off|US",
-                    help="the realtime demos' --cpu-latency (default: auto)")  # fmt: skip
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_realtime
+
+    bench_realtime.add_demo_flags(ap)
     args = ap.parse_args()
     arm = load_arm()
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
@@ -322,18 +321,13 @@ def main() -> None:
               f"{p50['identity'] * 1e3:.3f} ms = "
               f"{p50['exact'] / p50['identity']:.2f}x")  # fmt: skip
     if not args.no_realtime:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        import bench_realtime
-
-        print(f"\nthe realtime demo, --isolate {args.isolate} --priority {args.priority} "
-              f"--cpu-latency {args.cpu_latency} "
+        flags = bench_realtime.demo_flags(args)
+        print(f"\nthe realtime demo, {bench_realtime.flags_text(flags)} "
               f"(load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}):")  # fmt: skip
         with tempfile.TemporaryDirectory(prefix="bench-bound-") as tmp:
             for i, rate in enumerate(bench_realtime.RATES_HZ):
                 port = bench_realtime.BASE_PORT + 4 * i
-                m = bench_realtime.run_demo(rate, bench_realtime.REPEAT, Path(tmp), port,
-                                            args.isolate, args.cpu_latency,
-                                            args.priority)  # fmt: skip
+                m = bench_realtime.run_demo(rate, bench_realtime.REPEAT, Path(tmp), port, flags)
                 bench_realtime.report(rate, m)
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 

@@ -27,7 +27,7 @@ the demo):
 Usage::
 
     python benchmarks/bench_realtime.py [--rates 100,200] [--repeat 5] [--isolate auto|on|off]
-        [--priority auto|on|off] [--cpu-latency auto|off|US]
+        [--priority auto|on|off] [--cpu-latency auto|off|US] [--states auto|link|direct]
 
 The machine is named in the output; its timings are noisy (other work on the same cores).
 """
@@ -53,12 +53,40 @@ BASE_PORT = 27447  # first of 4 ports per run
 LAST_S = 3.0  # D̂'s median over the run's last seconds, beside its last value
 
 
-def run_demo(rate: float, repeat: int, out: Path, port: int, isolate: str = "auto",
-             cpu_latency: str = "auto", priority: str = "auto") -> dict:  # fmt: skip
+#: The demo's flags a run passes on: name -> its choices (None: any value); each defaults to
+#: the demo's own ``auto``.
+DEMO_FLAGS = {
+    "isolate": ("auto", "on", "off"),
+    "priority": ("auto", "on", "off"),
+    "cpu_latency": None,
+    "states": ("auto", "link", "direct"),
+}
+
+
+def add_demo_flags(ap: argparse.ArgumentParser) -> None:
+    """``--isolate``, ``--priority``, ``--cpu-latency`` and ``--states``, passed to the demo."""
+    for name, choices in DEMO_FLAGS.items():
+        flag = "--" + name.replace("_", "-")
+        ap.add_argument(flag, default="auto", choices=choices,
+                        metavar=None if choices else "auto|off|US",
+                        help=f"the demo's {flag} (default: auto, the demo's own)")  # fmt: skip
+
+
+def demo_flags(args: argparse.Namespace) -> dict[str, str]:
+    """The values of :func:`add_demo_flags`' flags, for :func:`run_demo`."""
+    return {name: getattr(args, name) for name in DEMO_FLAGS}
+
+
+def flags_text(flags: dict[str, str]) -> str:
+    """The demo's flags as given, for the output."""
+    return ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in flags.items())
+
+
+def run_demo(rate: float, repeat: int, out: Path, port: int, flags: dict[str, str]) -> dict:
     cmd = [sys.executable, "-m", "teleop.cli", "demo", "paper-under", "--rate", repr(rate),
            "--repeat", str(repeat), "--no-figures", "--out", str(out), "--name", f"r{rate:g}",
-           "--base-port", str(port), "--allow-hold", "--isolate", isolate,
-           "--cpu-latency", cpu_latency, "--priority", priority]  # fmt: skip
+           "--base-port", str(port), "--allow-hold",
+           *(w for k, v in flags.items() for w in (f"--{k.replace('_', '-')}", v))]  # fmt: skip
     t0 = time.monotonic()
     r = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if r.returncode not in (0, 3):
@@ -92,7 +120,8 @@ def report(rate: float, m: dict) -> None:
           f"wall {m['run_wall_s']:.1f} s; control loop "
           f"{'placed by the system' if cpu is None else f'alone on CPU {cpu}'}; real-time "
           f"priority {'none' if not prio else ', '.join(f'{r} {p}' for r, p in prio.items())}; "
-          f"idle CPUs' wake-up limit {'none' if limit is None else f'{limit} µs'} ---")  # fmt: skip
+          f"idle CPUs' wake-up limit {'none' if limit is None else f'{limit} µs'}; states "
+          f"{op.get('states', 'link')} ---")  # fmt: skip
     print(f"ticks run {ticks} of {expected} ({ticks / expected:.1%}); compute p50 "
           f"{op['compute_time_p50_ms']:.2f} ms, p99 {op['compute_time_p99_ms']:.2f} ms, max "
           f"{op['compute_time_max_ms']:.2f} ms; deadlines missed {misses} "
@@ -122,24 +151,16 @@ def main() -> None:
                     help="control rates [Hz], comma-separated")  # fmt: skip
     ap.add_argument("--repeat", type=int, default=REPEAT, help="motions per run (6 s each)")
     ap.add_argument("--base-port", type=int, default=BASE_PORT, help="first of 4 ports per run")
-    ap.add_argument("--isolate", default="auto", choices=("auto", "on", "off"),
-                    help="the demo's --isolate (default: auto, the demo's own)")  # fmt: skip
-    ap.add_argument("--priority", default="auto", choices=("auto", "on", "off"),
-                    help="the demo's --priority (default: auto, the demo's own)")  # fmt: skip
-    ap.add_argument("--cpu-latency", default="auto", metavar="auto|off|US",
-                    help="the demo's --cpu-latency (default: auto: 0 µs where the device is "
-                    "writable)")  # fmt: skip
+    add_demo_flags(ap)
     args = ap.parse_args()
+    flags = demo_flags(args)
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
           f"Python {platform.python_version()}; load average "
-          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; --isolate {args.isolate}, "
-          f"--priority {args.priority}, --cpu-latency {args.cpu_latency}")  # fmt: skip
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; {flags_text(flags)}")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
         for i, rate in enumerate(float(r) for r in args.rates.split(",")):
             port = args.base_port + 4 * i
-            m = run_demo(rate, args.repeat, Path(tmp), port, args.isolate, args.cpu_latency,
-                         args.priority)  # fmt: skip
-            report(rate, m)
+            report(rate, run_demo(rate, args.repeat, Path(tmp), port, flags))
     print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
