@@ -89,3 +89,18 @@ def test_impossible_routes_are_one_line_and_exit_2(tmp_path: Path, args, line):
     assert r.returncode == 2, r
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and line in lines[0], r.stderr
+
+
+def test_a_watched_token_comes_and_goes_on_the_in_memory_bus():
+    from teleop.clock import SimClock
+    from teleop.transport.memory import MemoryBus
+
+    bus = MemoryBus(SimClock())
+    link = bus.watch("p/alive/link")
+    assert not link.alive and link.losses == 0
+    bus.announce("p/alive/link")
+    assert link.alive
+    bus.withdraw("p/alive/link")
+    assert not link.alive and link.losses == 1
+    bus.announce("p/alive/link")
+    assert bus.watch("p/alive/link").alive  # a watcher that comes later sees it at once
