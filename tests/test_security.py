@@ -272,6 +272,9 @@ def test_only_the_right_role_may_put_query_or_serve_each_key():
         tokens = {key for key in (k.plant_alive, k.link_alive, k.operator_alive, k.viewer_alive)
                   if allowed(acl, role, "liveliness_token", key)}  # fmt: skip
         assert tokens == ({f"lab/arm2/alive/{role}"} if role != "admin" else set())
+        # an operator with the states direct reads state/raw and watches the link's token
+        assert allowed(acl, role, "declare_subscriber", k.state_raw)
+        assert allowed(acl, role, "declare_liveliness_subscriber", k.link_alive)
     viewer = [m for m in ("put", "query", "declare_queryable", "reply", "delete")
               if any(allowed(acl, "viewer", m, key) for key in (*puts, k.all))]  # fmt: skip
     assert viewer == []  # the viewer only subscribes (and says it is alive)
