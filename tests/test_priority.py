@@ -44,10 +44,16 @@ def _policies(pid: int) -> dict[int, tuple[int, int]]:
     return got
 
 
-@pytest.mark.parametrize("text", ["", "x", "0", "100", "-1", "1.5", "1e1"])
+@pytest.mark.parametrize(
+    "text", ["", "x", "0", "100", "-1", "1.5", "1e1", " 7", "7 ", "1_0", "+7", "٣"]
+)
 def test_a_bad_priority_is_refused_naming_the_flag(text):
     with pytest.raises(ConfigError, match="--rt-priority"):
         placement.parse_priority(text)
+
+
+def test_a_priority_is_plain_digits():
+    assert [placement.parse_priority(t) for t in ("1", "10", "99", "07")] == [1, 10, 99, 7]
 
 
 @pytest.mark.parametrize("bad", [0, 100, 1.5, True, "20"])

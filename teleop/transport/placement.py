@@ -145,10 +145,8 @@ def parse_priority(text: str, flag: str = "--rt-priority") -> int:
     Raises:
         ConfigError: naming ``flag``, for anything but a whole number in 1..99.
     """
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
+    # int() would also take " 7", "1_0" and "+7": only plain digits are a priority
+    value = int(text) if text.isascii() and text.isdigit() else None
     check_priority(text if value is None else value, flag)
     assert value is not None
     return value
