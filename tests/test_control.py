@@ -305,6 +305,37 @@ def test_a_held_up_state_is_taken_at_its_measurement_instant(arm, q0):
             ctrl.compute(0.53, xs[50], measured_at_s=bad)
 
 
+def test_fresher_states_move_the_stored_measurements_and_an_adaptive_estimate(arm, q0):
+    """``fresher_states(δ)``: the stored measurements move δ earlier, so the next replay starts
+    from the same state at its new instant; an adaptive D̂ moves δ down (projected at D_min), a
+    fixed one stays. A δ that is not > 0 is refused."""
+    from teleop.control.controller import ControllerMode
+
+    xs = [np.concatenate((q0 + 0.05 * np.sin(k / 7 + np.arange(7)),
+                          0.35 * np.cos(k / 7 + np.arange(7)))) for k in range(40)]  # fmt: skip
+
+    def after(mode: ControllerMode, d0: float, delta: float) -> DelayAdaptiveController:
+        cfg = ControllerConfig(rate_hz=1 / PERIOD, initial_estimate_s=d0, mode=mode)
+        ctrl = DelayAdaptiveController(arm, pick_and_place(), cfg, gravity_hold(arm, q0))
+        for k in range(30):
+            ctrl.commit(k * PERIOD, ctrl.compute(k * PERIOD, xs[k]).tau_sent)
+        times, d_hat = list(ctrl._state_t), ctrl.delay_estimate_s
+        ctrl.fresher_states(delta)
+        np.testing.assert_allclose(ctrl._state_t, np.array(times) - delta, rtol=0, atol=1e-15)
+        assert ctrl._last_m == pytest.approx(29 * PERIOD - delta, abs=1e-15)
+        return ctrl, d_hat
+
+    ctrl, d_hat = after(ControllerMode.ADAPTIVE, 0.3, 0.05)
+    assert ctrl.delay_estimate_s == pytest.approx(d_hat - 0.05, abs=1e-15)
+    ctrl, _ = after(ControllerMode.ADAPTIVE, 0.3, 5.0)
+    assert ctrl.delay_estimate_s == ctrl.config.estimator.d_min_s  # projected
+    ctrl, d_hat = after(ControllerMode.FIXED, 0.3, 0.05)
+    assert ctrl.delay_estimate_s == d_hat == 0.3
+    for bad in (0.0, -0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="delta_s"):
+            ctrl.fresher_states(bad)
+
+
 def test_predicting_from_an_earlier_measurement_matches_the_plant(arm, q0):
     """(18) from a state measured ``lag`` before t: X(t + D) from X(t − lag) under U(s − D)
     equals the arm integrated with the commands delayed by D."""

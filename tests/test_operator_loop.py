@@ -692,4 +692,4 @@ def test_a_constant_state_delay_is_the_law_without_instants_bit_for_bit(arm):
                                 tau_applied=np.zeros(7), mode="INIT", last_cmd_seq=-1))  # fmt: skip
     mine.node.absorb(restart)
     assert mine.node.stats.plant_restarts == 1
-    assert mine.node._measurement_instant(1.0, decode(restart, expected=JointState)) == 1.0
+    assert mine.node._measurement_instant(1.0, decode(restart, expected=JointState)) == (1.0, 0.0)

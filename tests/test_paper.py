@@ -124,6 +124,27 @@ def test_a_jittery_state_path_does_not_run_the_estimate_away(arm, preset_name, t
     assert m["rms_error_last3s_rad"] <= 0.02
 
 
+def test_a_falling_state_delay_is_measured_not_estimated(arm):
+    """The state path's delay steps down from 0.4 s to 0.1 s at t = 2 s (the command path's
+    0.9 s stays): the first state 0.3 s fresher than any before moves D̂ 0.3 s down on its own
+    tick, so D̂ follows the truth (the command path's d(t) + the state path's least so far) with
+    no lag, within 1 ms RMS over the run's last 4 s. (Before, D̂ had to find the fall by
+    gradient: a lag of 0.03 s and 20 ms RMS over the run.)"""
+    from teleop.experiment.flags import scenario_from_argv
+    from teleop.experiment.in_process import run
+    from teleop.trajectory import pick_and_place
+
+    s = scenario_from_argv(["paper-under", "--initial-estimate", "0.9", "--state-link-set",
+                            "steps=0:0.4,2:0.1"])  # fmt: skip
+    trace = run(arm, s, pick_and_place()).trace
+    truth, d_hat, t = trace.delay_true_s, trace.delay_estimate_s, trace.t_s
+    k = int(np.argmax(truth < truth[0] - 0.1))  # the tick of the first fresher state
+    assert truth[k - 1] == pytest.approx(1.3) and truth[k] == pytest.approx(1.0)
+    assert d_hat[k - 1] - d_hat[k] == pytest.approx(0.3, abs=2e-3)  # at once
+    late = t >= t[-1] - 4.0
+    assert float(np.sqrt(np.mean((d_hat[late] - truth[late]) ** 2))) <= 1e-3
+
+
 def test_an_estimate_stopped_at_its_bound_is_flagged(arm, paper_run):
     """``delay_at_bound``: D_max = 0.5 s below the true 0.9 s stops D̂ there; the paper's runs,
     adapting to the truth or not adapting, are not flagged."""

@@ -25,6 +25,12 @@ no new state) takes no step: its replay would repeat the last one. D̂ then esti
 that is not measured: the command path's and the loop's constant part (the delay of the
 freshest states). t_m = t (the default) is the paper's law, bit for bit (docs/numerics.md).
 
+When a state comes fresher than any before (the loop's constant part shrank by δ: a state delay
+that fell, or the first moments of a jittery one), the loop says so
+(:meth:`DelayAdaptiveController.fresher_states`): every stored measurement was δ earlier than it
+was placed, and the delay left to D̂ is δ shorter, so both move by δ at once: a falling state
+delay is measured, as a growing one is.
+
 ``--controller`` chooses it (adaptive, fixed, none) or a user's class (``MODULE:CLASS``, see
 :mod:`teleop.control.interface`); :func:`controller_class` is the class a config runs.
 """
@@ -286,6 +292,25 @@ class DelayAdaptiveController:
             self.delay_estimate_s, rho, est.gamma, dt, est.d_min_s, est.d_max_s
         )
         return float(np.linalg.norm(res.x_end - x))
+
+    def fresher_states(self, delta_s: float) -> None:
+        """A state came ``delta_s`` [s] fresher than any before: the stored measurements move
+        ``delta_s`` earlier, and an adaptive D̂ ``delta_s`` down (projected into [D_min,
+        D_max]); the module's text. The next :meth:`compute` places its state with the new
+        constant part.
+
+        Raises:
+            ValueError: ``delta_s`` not finite and > 0.
+        """
+        if not (np.isfinite(delta_s) and delta_s > 0):
+            raise ValueError(f"delta_s={delta_s!r}: must be finite and > 0 [s]")
+        self._state_t = [t - delta_s for t in self._state_t]
+        if self._last_m is not None:
+            self._last_m -= delta_s
+        if self.adapts:
+            est = self.config.estimator
+            d_hat = self.delay_estimate_s - delta_s
+            self.delay_estimate_s = float(min(est.d_max_s, max(est.d_min_s, d_hat)))
 
     def compute(
         self, t_s: float, x: np.ndarray, *, adapt: bool = True, measured_at_s: float | None = None

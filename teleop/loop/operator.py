@@ -434,17 +434,21 @@ class OperatorNode:
         sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t)
         self.controller.commit(sent_at, out.tau_sent)
 
-    def _measurement_instant(self, t_s: float, state: JointState) -> float:
+    def _measurement_instant(self, t_s: float, state: JointState) -> tuple[float, float]:
         """When ``state`` was measured, on the tick clock: ``t_s`` minus its age beyond the least
         age seen since the controller (re)started or the plant restarted (the module's text);
-        ``t_s`` itself within TIME_TOL_S. Updates the least age: a state more than
-        MAX_MEASUREMENT_LAG_S older than it makes its age the least (a clock that jumped)."""
+        ``t_s`` itself within TIME_TOL_S. And by how much it lowered the least age, [s] (0 for
+        the first state and for a state no fresher than the least). Updates the least age: a
+        state more than MAX_MEASUREMENT_LAG_S older than it makes its age the least (a clock
+        that jumped)."""
         age = t_s - state.t_s
-        if age - self._least_age_s > MAX_MEASUREMENT_LAG_S:
-            self._least_age_s = age
-        self._least_age_s = min(self._least_age_s, age)
+        least = self._least_age_s
+        if age - least > MAX_MEASUREMENT_LAG_S:
+            least = self._least_age_s = age
+        fresher_by = least - age if np.isfinite(least) and age < least else 0.0
+        self._least_age_s = min(least, age)
         lag = age - self._least_age_s
-        return t_s if lag <= TIME_TOL_S else t_s - lag
+        return (t_s if lag <= TIME_TOL_S else t_s - lag), fresher_by
 
     def _send(self, t_s: float, state: JointState, out: ControlOutput, cpu: float,
               sent_at_s: Callable[[], float] | float, ref_t_s: float) -> float:  # fmt: skip
@@ -506,7 +510,9 @@ class OperatorNode:
             return ctrl.compute(t_s, x), t_s
         t_m, kwargs = t_s, dict[str, object]()
         if "measured_at_s" in takes:
-            t_m = self._measurement_instant(t_s, state)
+            t_m, fresher_by = self._measurement_instant(t_s, state)
+            if fresher_by > TIME_TOL_S and hasattr(ctrl, "fresher_states"):
+                ctrl.fresher_states(fresher_by)
             kwargs["measured_at_s"] = t_m
         if not adapt and "adapt" in takes:
             kwargs["adapt"] = False
