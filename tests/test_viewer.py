@@ -248,7 +248,7 @@ def recorded(tmp_path_factory):
     # fmt: off
     args = ("--listen", endpoint, "--prefix", PREFIX, "--clock", "lockstep", "--save", str(out),
             "--recording-id", "viewer-test", "--serve", "--web-port", str(web_port),
-            "--grpc-port", str(grpc_port))
+            "--grpc-port", str(grpc_port), "--monitor-all")
     # fmt: on
     with Procs() as procs:
         viewer = procs.start("viewer", *args, name="viewer")
@@ -417,6 +417,38 @@ def test_duration_and_sigterm_stop_cleanly(tmp_path):
         assert a.popen.wait(timeout=START_S) == 0, a.log_text()
     for path in (timed, termed):
         assert has_blueprint(path)  # a footer and a layout: the file was closed properly
+
+
+@pytest.mark.integration
+def test_by_default_the_viewer_takes_only_the_keys_it_logs(tmp_path):
+    """Without ``--monitor-all`` a command (``cmd/raw``, ``cmd``) or a stranger's key is not
+    even received: each would cost the viewer, and its sender, a copy of every message. The
+    keys it logs are (``recorded`` above runs with ``--monitor-all``: everything counted)."""
+    out = tmp_path / "keys.rrd"
+    (port,) = free_ports(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    keys = Keys(PREFIX)
+    n = 20
+    with Procs() as procs:
+        viewer = procs.start("viewer", "--listen", endpoint, "--save", str(out), "--arm-rate",
+                             "0", "--prefix", PREFIX, "--clock", "lockstep",
+                             name="viewer")  # fmt: skip
+        with open_session(ZenohConfig(connect=(endpoint,))) as session:
+            wait_for_liveliness(session, [keys.viewer_alive], timeout_s=START_S)
+            block = zenoh.CongestionControl.BLOCK
+            pubs = {s: session.declare_publisher(f"{PREFIX}/{s}", congestion_control=block)
+                    for s in ("cmd/raw", "cmd", "junk/key", "state/raw")}  # fmt: skip
+            for k in range(n):
+                for s in ("cmd/raw", "cmd", "junk/key"):
+                    pubs[s].put(b"\xc1")  # would be counted undecodable, if received
+                pubs["state/raw"].put(encode(JointState(
+                    seq=k, t_s=k / RATE_HZ, wall_s=WALL0 + k / RATE_HZ, q=np.zeros(7),
+                    qd=np.zeros(7), tau_applied=np.zeros(7), mode="ACTIVE",
+                    last_cmd_seq=-1)))  # fmt: skip
+            wait_until(lambda: received_so_far(out).get("state/raw") == n, START_S, poll_s=0.2,
+                       what=f"the viewer to count {n} states")  # fmt: skip
+        assert procs.stop(viewer, timeout_s=30.0) == 0, viewer.log_text()
+    assert received_so_far(out) == {"state/raw": n}  # the commands came first, on one session
 
 
 def test_spawn_without_display_is_one_line_and_fast(tmp_path):

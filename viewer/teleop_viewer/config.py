@@ -91,6 +91,10 @@ class ViewerConfig:
         spawn: Also stream to a native viewer (needs a display).
         viewer_port: The native viewer's gRPC port; must differ from ``grpc_port`` when both
             ``serve`` and ``spawn`` are set.
+        monitor_all: Subscribe to every key under the prefix (``<prefix>/**``), counting the
+            commands and anything a stranger puts there too; False: only the keys it logs
+            (:data:`teleop_viewer.sink.LOGGED_SUFFIXES`), which spares the viewer, the
+            operator and the link a copy of every command.
         loop: The loop's timers and sizes.
     """
 
@@ -121,6 +125,12 @@ class ViewerConfig:
     )
     spawn: bool = flag(False, help="also stream to a native viewer (needs a display)")
     viewer_port: int = flag(9876, name="--viewer-port", help="native viewer's gRPC port")
+    monitor_all: bool = flag(
+        False,
+        help="subscribe to every key under the prefix (<prefix>/**), counting commands and "
+        "strangers' keys too, instead of only the keys it logs (states, telemetry, the plant's "
+        "status, link changes)",
+    )
     loop: LoopConfig = field(default_factory=LoopConfig)
 
     def __post_init__(self) -> None:

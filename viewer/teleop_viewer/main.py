@@ -26,9 +26,10 @@ if TYPE_CHECKING:
     from teleop.transport.zenoh_io import ZenohConfig
 
 DESCRIPTION = (
-    "A pure sink: subscribes to <prefix>/**, logs states, controller and link telemetry, plant "
-    "status and link changes to Rerun with the dashboard layout, and always saves an .rrd (open "
-    "it with `rerun FILE`). Stops on Ctrl-C, SIGTERM or --duration."
+    "A pure sink: subscribes to the keys it logs (states, controller and link telemetry, plant "
+    "status and link changes; <prefix>/** with --monitor-all), logs them to Rerun with the "
+    "dashboard layout, and always saves an .rrd (open it with `rerun FILE`). Stops on Ctrl-C, "
+    "SIGTERM or --duration."
 )
 
 
@@ -120,7 +121,7 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
     from teleop.robot import ARM_JOINTS, load_arm
     from teleop.transport.zenoh_io import open_session, start_line
     from teleop_viewer.loop import run_loop
-    from teleop_viewer.sink import ViewerSink
+    from teleop_viewer.sink import ViewerSink, subscribed_keys
     from teleop_viewer.subscription import liveliness_token, ring_subscription
     from teleop_viewer.timelines import TimeMapper
 
@@ -145,6 +146,7 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
         viewer_port=config.viewer_port,
         blueprint=dashboard(ARM_JOINTS, with_3d=visual is not None, with_link=True),
     )
+    subscribed = subscribed_keys(keys, config.monitor_all)
     sink: ViewerSink | None = None
     interrupted = False
     try:
@@ -160,7 +162,7 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
                 open_session(zenoh_config) as session,
                 ring_subscription(
                     session,
-                    keys.all,
+                    subscribed,
                     config.loop.queue_capacity,
                     clock,
                     config.loop.poll_interval_s,
@@ -169,7 +171,7 @@ def run_viewer(zenoh_config: ZenohConfig, keys: Keys, config: ViewerConfig, cloc
             ):
                 print(start_line("teleop viewer", zenoh_config, keys.prefix), file=sys.stderr,
                       flush=True)  # fmt: skip
-                say(f"recording {keys.all} ({config.clock} clock) to {save_path}")
+                say(f"recording {', '.join(subscribed)} ({config.clock} clock) to {save_path}")
                 run_loop(inbox, sink, config.loop, clock)
         except KeyboardInterrupt:
             interrupted = True

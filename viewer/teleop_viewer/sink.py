@@ -21,7 +21,8 @@ entities of :mod:`teleop.recording.paths`:
 
 The state reaches the bus twice (``state/raw`` from the plant, ``state`` forwarded by the link):
 only ``state/raw``, the plant's truth, is logged, unless no ``state/raw`` has been seen.
-Commands and lockstep batches are counted, not logged (the telemetry carries what they hold).
+Commands and lockstep batches are counted, not logged (the telemetry carries what they hold);
+the viewer only receives them with ``--monitor-all`` (:data:`LOGGED_SUFFIXES`).
 
 The high-rate streams go through :class:`~teleop_viewer.columns.ScalarColumns` (a few µs per
 message); the caller calls :meth:`ViewerSink.flush` every ~0.25 s. Nothing the sink receives can
@@ -55,6 +56,25 @@ from teleop.recording.styles import log_styles
 from teleop.robot.arm import ARM_JOINTS
 from teleop_viewer.columns import PoseColumns, ScalarColumns
 from teleop_viewer.timelines import FrameGate, TimeMapper
+
+LOGGED_SUFFIXES = (
+    "state/raw",
+    "state",
+    "telemetry/controller",
+    "telemetry/link",
+    "status/plant",
+    "link/changes",
+)
+"""The keys (under the prefix) whose messages the sink logs: what the viewer subscribes to
+unless ``--monitor-all``. Commands and lockstep batches, which it only counts, stay off: every
+command would otherwise reach the viewer twice (``cmd/raw`` from the operator, ``cmd`` from the
+link), a sixth of the viewer's CPU at 100 Hz (docs/performance.md)."""
+
+
+def subscribed_keys(keys: Keys, monitor_all: bool) -> tuple[str, ...]:
+    """The key expressions the viewer subscribes to: ``<prefix>/**``, or the logged ones."""
+    return (keys.all,) if monitor_all else tuple(f"{keys.prefix}/{s}" for s in LOGGED_SUFFIXES)
+
 
 LINK_CHANGES = "/link/changes"
 """TextLog of every impairment change the link announces on ``link/changes``."""

@@ -4,12 +4,12 @@ A ring channel polled by a :class:`~teleop.transport.zenoh_io.PollingInbox` (not
 :class:`teleop.transport.zenoh_io.ZenohTransport`'s blocking queue): when the viewer falls
 behind, the oldest samples are dropped rather than making Zenoh wait, so a slow viewer never slows
 the plant or the operator; no Python callback runs on Zenoh's threads, and each sample keeps the
-key it was published on (the subscription is a ``<prefix>/**`` wildcard).
+key it was published on (with ``--monitor-all`` the subscription is a ``<prefix>/**`` wildcard).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
@@ -23,15 +23,17 @@ if TYPE_CHECKING:
 
 @contextmanager
 def ring_subscription(
-    session: zenoh.Session, key: str, capacity: int, clock: Clock, nap_s: float
+    session: zenoh.Session, keys: Sequence[str], capacity: int, clock: Clock, nap_s: float
 ) -> Iterator[PollingInbox]:
-    """Subscribe to ``key`` into a ring of ``capacity`` samples, polled every ``nap_s`` [s]
-    while the loop waits; undeclared on exit."""
-    sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+    """Subscribe to each of ``keys`` into a ring of ``capacity`` samples, polled in that order
+    (the first key first at every take: ``state/raw`` before the telemetry that pairs with
+    it) every ``nap_s`` [s] while the loop waits; undeclared on exit."""
+    subs = [session.declare_subscriber(k, zenoh.handlers.RingChannel(capacity)) for k in keys]
     try:
-        yield PollingInbox([sub], clock, nap_s)
+        yield PollingInbox(subs, clock, nap_s)
     finally:
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
 
 
 @contextmanager
