@@ -504,7 +504,12 @@ def test_constant_delay_is_realized_within_a_few_ms(tmp_path):
     assert abs(cmd["mean_chosen_delay_s"] - 0.2) < 1e-12
     rel = cmd["release_error_s"]  # forward time − scheduled release, every copy
     assert rel["n"] == 150 and 0.0 <= rel["median"] < 10e-3 and rel["p99"] <= rel["max"]
-    assert cmd["truth"] == {"seq": list(range(150)), "base_delay_s": [0.2] * 150}
+    truth = cmd["truth"]
+    assert {k: truth[k] for k in ("seq", "base_delay_s")} == {
+        "seq": list(range(150)), "base_delay_s": [0.2] * 150
+    }  # fmt: skip
+    realized = np.array(truth["realized_delay_s"])  # what each took: its release, late or not
+    assert realized.min() >= 0.2 and abs(realized.mean() - cmd["mean_realized_delay_s"]) < 1e-12
     assert 0.2 <= cmd["mean_realized_delay_s"] < 0.2 + 10e-3
     assert r["channels"]["state"]["delivered"] == 1
 

@@ -145,6 +145,28 @@ def test_a_falling_state_delay_is_measured_not_estimated(arm):
     assert float(np.sqrt(np.mean((d_hat[late] - truth[late]) ** 2))) <= 1e-3
 
 
+def test_the_state_paths_truth_is_the_delay_the_states_took(arm):
+    """A 0.1-s state delay with N(0, 10 ms) jitter: the trace's true delay is the command
+    path's 0.9 s plus the least delay a state took so far, below the base 0.1 s (the link's
+    realized delays, not its base d(t)); D̂ ends on it (with the base delay as the truth, it
+    had looked 20 ms off). Each row's state part is the least realized delay of the states
+    used up to it."""
+    from teleop.experiment.flags import scenario_from_argv
+    from teleop.experiment.in_process import run
+    from teleop.trajectory import pick_and_place
+
+    s = scenario_from_argv(["paper-under", "--state-link-set", "delay_s=0.1", "--state-link-set",
+                            "jitter=normal", "--state-link-set", "jitter_std_s=0.01"])  # fmt: skip
+    r = run(arm, s, pick_and_place())
+    tr, op = r.trace, r.reports["operator"]
+    realized = r.reports["link"]["channels"]["state"]["truth"]
+    took = dict(zip(realized["seq"], realized["realized_delay_s"], strict=True))
+    least = np.minimum.accumulate([took[k] for k in op["state_seq"]])
+    np.testing.assert_array_equal(tr.delay_true_s, 0.9 + least)
+    assert least[-1] < 0.1 - 0.015  # the freshest states came well under the base delay
+    assert abs(tr.delay_estimate_s[-1] - tr.delay_true_s[-1]) <= 2e-3
+
+
 def test_an_estimate_stopped_at_its_bound_is_flagged(arm, paper_run):
     """``delay_at_bound``: D_max = 0.5 s below the true 0.9 s stops D̂ there; the paper's runs,
     adapting to the truth or not adapting, are not flagged."""

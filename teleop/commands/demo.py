@@ -131,7 +131,7 @@ def main(args: argparse.Namespace) -> int:
         RunTrace.read_csv(run_dir / "operator_timeseries.csv"),
         op,
         truth_from_report(link, "command"),
-        truth_from_report(link, "state"),
+        truth_from_report(link, "state", "realized_delay_s"),
     )
     trace.write_csv(run_dir / "timeseries.csv")
     stopped = str(reports["plant"].get("exit_reason", "")).startswith("diverged")

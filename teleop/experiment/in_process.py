@@ -148,6 +148,9 @@ def run(
         "operator": operator.report(),
     }
     trace = join_truth(
-        operator.recorder.trace(), reports["operator"], link.truth(COMMAND), link.truth(STATE)
+        operator.recorder.trace(),
+        reports["operator"],
+        link.truth(COMMAND),
+        link.truth(STATE, realized=True),
     )
     return RunResult(scenario, traj, trace, wall, str(plant.end_reason), reports)

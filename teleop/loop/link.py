@@ -26,8 +26,9 @@ send time.
 request is handled (the link's clock then; in lockstep, the latest simulated time it has seen);
 queued messages keep their release times; relative ramps start at that instant.
 
-**Ground truth**: the base delay d(t) each message got is kept per path by ``seq``
-(:meth:`LinkNode.truth`): the trace's ``delay_true_s`` is joined from it.
+**Ground truth**: the base delay d(t) each message got, and the delay each delivered one took,
+are kept per path by ``seq`` (:meth:`LinkNode.truth`): the trace's ``delay_true_s`` is joined
+from them (the command path's base delay, the state path's realized one).
 """
 
 from __future__ import annotations
@@ -173,6 +174,7 @@ class PathStats:
         self.release_error_s = array("d")  # forward time - scheduled release, every copy
         self.truth_seq = array("q")  # seq -> base delay d(t_send) of every submitted message
         self.truth_base_s = array("d")
+        self.truth_realized_s: dict[int, float] = {}  # seq -> realized delay of its original
 
     def submitted(self, seq: int, base_s: float) -> None:
         """Record the base delay a message got (ground truth for the trace)."""
@@ -186,6 +188,8 @@ class PathStats:
             self.release_error_s.append(release_error_s)
         if d.fate != "delivered":
             return
+        if d.seq >= 0 and len(self.truth_realized_s) < MAX_SAMPLES:
+            self.truth_realized_s.setdefault(d.seq, realized_s)
         self.delivered += 1
         self.sum_chosen_s += d.chosen_delay_s
         self.sum_realized_s += realized_s
@@ -464,9 +468,13 @@ class LinkNode:
         if len(self._records) >= MAX_TELEMETRY_RECORDS:
             self.flush_telemetry(force=True)
 
-    def truth(self, channel: str) -> dict[int, float]:
-        """seq -> the base delay d(t_send) [s] the path gave each message (the ground truth)."""
+    def truth(self, channel: str, realized: bool = False) -> dict[int, float]:
+        """seq -> the base delay d(t_send) [s] the path gave each message (the ground truth);
+        ``realized``: the delay each delivered message took (its original: jitter and a
+        FIFO wait included, in lockstep exactly), for the state path's truth."""
         st = self.stats[channel]
+        if realized:
+            return dict(st.truth_realized_s)
         return dict(zip(st.truth_seq, st.truth_base_s, strict=True))
 
     # -- control ---------------------------------------------------------------------------------
@@ -548,7 +556,8 @@ class LinkNode:
 
     def report(self) -> dict[str, object]:
         """The exit report: per path the model counters, the measured delays and timing, and
-        the ground truth (``truth``: ``seq`` and ``base_delay_s`` lists)."""
+        the ground truth (``truth``: ``seq``, ``base_delay_s`` and ``realized_delay_s`` lists,
+        the last None for a message never delivered)."""
         channels = {}
         for name, model in self.models.items():
             c = model.counters()
@@ -561,7 +570,11 @@ class LinkNode:
                 "queued": c.queued,
                 **st.summary(),
                 "model_counters": c.as_dict(),
-                "truth": {"seq": list(st.truth_seq), "base_delay_s": list(st.truth_base_s)},
+                "truth": {
+                    "seq": list(st.truth_seq),
+                    "base_delay_s": list(st.truth_base_s),
+                    "realized_delay_s": [st.truth_realized_s.get(s) for s in st.truth_seq],
+                },
             }
         return {
             "clock": self.config.clock.value,

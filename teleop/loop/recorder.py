@@ -2,19 +2,20 @@
 
 The operator records what it knows at each tick (the state it used, q_R, the commanded torque,
 D̂, its compute time, and which command and state the tick sent and used). The true delay is the
-link's knowledge: :func:`join_truth` fills ``delay_true_s`` from the base delays the link gave
-each message by ``seq`` (:meth:`teleop.loop.link.LinkNode.truth`, or the ``truth`` lists of the
-link's report): the command path's d(t) of the tick's command plus the state path's d(t) of the
-state it used. With no state impairment that is exactly the command path's d(t_k).
+link's knowledge: :func:`join_truth` fills ``delay_true_s`` from what the link kept of each
+message by ``seq`` (:meth:`teleop.loop.link.LinkNode.truth`, or the ``truth`` lists of the
+link's report): the command path's base delay d(t) of the tick's command plus the delay the
+state it used took on the state path (jitter and a FIFO wait included). With no state
+impairment that is exactly the command path's d(t_k).
 
 That is the delay a controller has to estimate when it takes each state as measured at its
 tick. One that takes the states' measurement instants (the built-in controller,
 :mod:`teleop.control.controller`) measures the part of a state's delay beyond the least seen
 since it (re)started, and estimates only the rest: for it the state path's part is the least
-d(t) of the states used so far, from its start or its last re-entry (the operator's report says
-which controller it ran: ``measured_at``, ``reentry_times_s``). These are base delays: with
-jitter that can shorten a state's delay, the least delay a state actually took is below its
-path's least base d(t), and D̂ settles below this truth by the difference.
+delay of the states used so far, from its start or its last re-entry (the operator's report
+says which controller it ran: ``measured_at``, ``reentry_times_s``). The states' delays are the
+ones they took, not their path's base d(t): jitter that can shorten a state's delay lowers
+that least, and D̂ with it.
 """
 
 from __future__ import annotations
@@ -93,11 +94,14 @@ def join_truth(
     command_truth: Mapping[int, float],
     state_truth: Mapping[int, float],
 ) -> RunTrace:
-    """``trace`` with ``delay_true_s`` = command-path d(t) + state-path d(t), joined by seq.
+    """``trace`` with ``delay_true_s`` = command-path d(t) + state-path delay, joined by seq.
 
-    The seqs come from the operator's report (``command_seq``, ``state_seq``); with its
-    ``measured_at`` true, the state path's part is its least d(t) so far, restarting at each of
-    ``reentry_times_s`` (the module's text). A tick whose command or state the link never saw
+    ``command_truth`` is the command path's base delay d(t) per command (the delay set: what
+    the paper's D is), ``state_truth`` the delay each state took (:meth:`LinkNode.truth` with
+    ``realized``: its jitter included, which a measured state really had). The seqs come from
+    the operator's report (``command_seq``, ``state_seq``); with its ``measured_at`` true, the
+    state path's part is its least delay so far, restarting at each of ``reentry_times_s`` (the
+    module's text). A tick whose command or state the link never saw
     (a link restarted mid-run) gets NaN. With the report's ``states`` "direct" the states did
     not pass the link: the state path's part is 0.
     """
@@ -122,7 +126,11 @@ def join_truth(
     return replace(trace, delay_true_s=command + state)
 
 
-def truth_from_report(link_report: Mapping, channel: str) -> dict[int, float]:
-    """seq -> base delay from a link report's ``channels.<channel>.truth`` lists ({} if absent)."""
+def truth_from_report(
+    link_report: Mapping, channel: str, column: str = "base_delay_s"
+) -> dict[int, float]:
+    """seq -> ``column`` (``base_delay_s``, or ``realized_delay_s``: messages never delivered
+    left out) from a link report's ``channels.<channel>.truth`` lists ({} if absent)."""
     node = link_report.get("channels", {}).get(channel, {}).get("truth", {})
-    return dict(zip(node.get("seq", []), node.get("base_delay_s", []), strict=True))
+    pairs = zip(node.get("seq", []), node.get(column, []), strict=True)
+    return {seq: value for seq, value in pairs if value is not None}
