@@ -70,6 +70,37 @@ def test_history_segments_shift_and_hold(arm, q0):
     assert h.segments(0.0, 0.05, 0.1)[0].u[0] == 0.0  # before the first command: initial input
 
 
+def test_the_array_plan_is_the_segments_plan_bit_for_bit():
+    """``HeldInputHistory.plan`` (on arrays) against the plan made from ``segments``: the same
+    inputs, step lengths and step counts, bit for bit, over random histories (pruned and
+    grown past their buffers), windows (before the first command, across it, shorter than the
+    tolerance, ending on a switch), shifts and step limits."""
+    from teleop.control.history import BREAKPOINT_TOL_S
+    from teleop.control.integrate import _plan
+
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        h = HeldInputHistory(rng.normal(size=7), keep_s=float(rng.uniform(0.3, 3.0)))
+        rate = float(rng.choice([100.0, 200.0, 333.0]))
+        t0 = float(rng.uniform(0, 1))
+        for k in range(int(rng.integers(0, 900))):
+            h.append(t0 + k / rate + float(rng.uniform(0, 1e-4)), rng.normal(size=7))
+        last = t0 + len(h) / rate
+        for _ in range(25):
+            shift = float(rng.choice([0.0, rng.uniform(0, 1.5), 7 / rate]))
+            a = float(rng.uniform(t0 - 0.5, last + 0.5))
+            b = a + float(rng.choice([0.0, BREAKPOINT_TOL_S / 2, rng.uniform(0, 1.2)]))
+            if rng.random() < 0.2 and len(h):  # a window ending on a (shifted) switch
+                b = h._times[int(rng.integers(len(h)))] + shift
+                a = min(a, b)
+            step = float(rng.choice([0.001, 0.01, 0.0037]))
+            want = list(_plan(h.segments(a, b, shift), step))
+            us, hs, ns = h.plan(a, b, shift, step)
+            assert len(hs) == len(want), (trial, a, b, shift)
+            for (u, hh, n), u2, h2, n2 in zip(want, us, hs.tolist(), ns.tolist(), strict=True):
+                assert np.array_equal(u, u2) and hh == h2 and n == n2, (trial, a, b, shift)
+
+
 def test_predictor_at_zero_horizon_returns_current_state(arm, q0):
     h = wavy_history(arm, q0)
     x = np.concatenate((q0, np.linspace(-0.2, 0.2, 7)))

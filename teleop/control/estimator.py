@@ -28,7 +28,7 @@ import numpy as np
 
 from teleop.control import sensitivity
 from teleop.control.history import HeldInputHistory, Segment
-from teleop.control.integrate import integrate_held, workspace
+from teleop.control.integrate import integrate_window, workspace
 from teleop.control.linalg import solve
 from teleop.errors import ConfigError
 from teleop.robot.arm import NQ, ArmModel
@@ -109,9 +109,7 @@ def replay(
     max_step_s: float,
 ) -> np.ndarray:
     """X_P(1, t, D̂), eq. (21): integrate from X(t − β) over [t − β, t] under U(s − D̂), (22)."""
-    return integrate_held(
-        arm, np.array(x_start, float), history.segments(t0_s, t1_s, d_hat_s), max_step_s
-    )
+    return integrate_window(arm, x_start, history, t0_s, t1_s, d_hat_s, max_step_s)
 
 
 def replay_identity(
@@ -184,9 +182,9 @@ def replay_with_sensitivity(
         return replay_identity(arm, x_start, segments, config.max_step_s, start_jump)
     if config.gradient == "exact":
         return replay_exact(arm, x_start, segments, config.max_step_s, start_jump)
-    x_end = integrate_held(arm, np.array(x_start, float), segments, config.max_step_s)
-    shifted = history.segments(t0_s, t1_s, d_hat_s + fd_step_s)
-    x_h = integrate_held(arm, np.array(x_start, float), shifted, config.max_step_s)
+    x_end = integrate_window(arm, x_start, history, t0_s, t1_s, d_hat_s, config.max_step_s)
+    x_h = integrate_window(arm, x_start, history, t0_s, t1_s, d_hat_s + fd_step_s,
+                           config.max_step_s)  # fmt: skip
     return ReplayResult(x_end, (x_h - x_end) / fd_step_s)  # (91)
 
 

@@ -16,6 +16,7 @@ import numpy as np
 # Breakpoints closer than this are merged: it keeps float round-off in k/rate + D̂ from creating
 # zero-length integration steps without moving any breakpoint by a physically meaningful amount.
 BREAKPOINT_TOL_S = 1e-12
+_BUFFER_START = 256  # rows of the history's first array buffers
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,11 @@ class HeldInputHistory:
         self._keep_s = float(keep_s)
         self._times: list[float] = []
         self._values: list[np.ndarray] = []
+        # The same record as arrays, for :meth:`plan`: rows [lo, lo + len) of fresh buffers
+        # (a new pair when full: the rows handed out by value() stay as they were).
+        self._t_buf = np.empty(_BUFFER_START)
+        self._v_buf = np.empty((_BUFFER_START, len(self._initial)))
+        self._lo = 0
 
     @property
     def initial_u(self) -> np.ndarray:
@@ -60,6 +66,15 @@ class HeldInputHistory:
         """Record that ``u`` is held from ``t_s`` on; times must increase strictly."""
         if self._times and not t_s > self._times[-1]:
             raise ValueError(f"command time {t_s} does not follow {self._times[-1]}")
+        n = len(self._times)
+        if self._lo + n == len(self._t_buf):  # full: the live rows into new, larger buffers
+            size = max(_BUFFER_START, 2 * (n + 1))
+            t_buf, v_buf = np.empty(size), np.empty((size, self._v_buf.shape[1]))
+            t_buf[:n] = self._t_buf[self._lo : self._lo + n]
+            v_buf[:n] = self._v_buf[self._lo : self._lo + n]
+            self._t_buf, self._v_buf, self._lo = t_buf, v_buf, 0
+        self._t_buf[self._lo + n] = t_s
+        self._v_buf[self._lo + n] = u
         self._times.append(float(t_s))
         self._values.append(np.array(u, dtype=float))
         if len(self._times) > 64 and self._times[-1] - self._times[32] > self._keep_s:
@@ -68,6 +83,7 @@ class HeldInputHistory:
             if cut > 0:
                 del self._times[:cut]
                 del self._values[:cut]
+                self._lo += cut
 
     def value(self, r_s: float) -> np.ndarray:
         """U(r): the command in force at time ``r_s``, (7,), in [N·m]."""
@@ -107,3 +123,33 @@ class HeldInputHistory:
             j += 1
         out.append(Segment(start, b_s, u))
         return out
+
+    def plan(
+        self, a_s: float, b_s: float, shift_s: float, max_step_s: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The RK4 plan of :meth:`segments` (``a_s``, ``b_s``, ``shift_s``), computed on arrays:
+        for each segment its input, and ``n`` equal steps ``h`` of at most ``max_step_s``, the
+        same numbers as ``teleop.control.integrate`` plans from the segments, bit
+        for bit, without a Python step per segment.
+
+        Returns:
+            ``us`` (m, 7), ``hs`` (m,) [s], ``ns`` (m,) int64; m = 0 if b − a is below the
+            tolerance.
+        """
+        nq = len(self._initial)
+        if b_s - a_s <= BREAKPOINT_TOL_S:
+            return np.empty((0, nq)), np.empty(0), np.empty(0, dtype=np.int64)
+        times = self._t_buf[self._lo : self._lo + len(self._times)]
+        r0, r1 = a_s - shift_s, b_s - shift_s
+        i = int(np.searchsorted(times, r0 + BREAKPOINT_TOL_S, side="right")) - 1
+        j = max(i + 1, int(np.searchsorted(times, r1 - BREAKPOINT_TOL_S, side="left")))
+        m = j - i  # the segments: the one from a, and one per command switching inside
+        edges = np.empty(m + 1)
+        edges[0], edges[m] = a_s, b_s
+        np.add(times[i + 1 : j], shift_s, out=edges[1:m])
+        us = np.empty((m, nq))
+        us[0] = self._initial if i < 0 else self._v_buf[self._lo + i]
+        us[1:] = self._v_buf[self._lo + i + 1 : self._lo + j]
+        lengths = edges[1:] - edges[:-1]
+        ns = np.maximum(np.ceil(lengths / max_step_s - 1e-9), 1.0).astype(np.int64)
+        return us, lengths / ns, ns

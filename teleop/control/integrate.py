@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from teleop.control import kernel
-from teleop.control.history import Segment
+from teleop.control.history import HeldInputHistory, Segment
 from teleop.robot.arm import NQ, ArmModel
 
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -191,6 +191,14 @@ class Rk4Workspace:
         """Integrate across consecutive held-input segments, as :func:`integrate_held`."""
         self.run(_plan(segments, max_step_s))
 
+    def run_arrays(self, us: np.ndarray, hs: np.ndarray, ns: np.ndarray) -> None:
+        """:meth:`run` for a plan given as arrays (``HeldInputHistory.plan``): ``us`` (m, 7),
+        ``hs`` (m,), ``ns`` (m,); the kernel takes them as they are."""
+        if self.kernel is None:
+            self.run_numpy(zip(us, hs.tolist(), ns.tolist(), strict=True))
+        else:
+            self.kernel.run_arrays(us, hs, ns)
+
 
 def _plan(segments: Sequence[Segment], max_step_s: float):
     """(u, h, n) of each segment: ``n`` equal steps ``h`` of at most ``max_step_s``."""
@@ -209,6 +217,27 @@ def workspace(arm: ArmModel) -> Rk4Workspace:
     if ws is None:
         ws = _WORKSPACES[arm] = Rk4Workspace(arm)
     return ws
+
+
+def integrate_window(
+    arm: ArmModel,
+    x: np.ndarray,
+    history: HeldInputHistory,
+    a_s: float,
+    b_s: float,
+    shift_s: float,
+    max_step_s: float,
+) -> np.ndarray:
+    """:func:`integrate_held` across ``history.segments(a_s, b_s, shift_s)``, with the plan
+    computed on arrays (``HeldInputHistory.plan``): the same result, bit for bit.
+
+    Returns:
+        The state at ``b_s``, (14,) (a new array).
+    """
+    ws = workspace(arm)
+    ws.load(x)
+    ws.run_arrays(*history.plan(a_s, b_s, shift_s, max_step_s))
+    return ws.x.copy()
 
 
 def integrate_held(

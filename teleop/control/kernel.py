@@ -249,6 +249,19 @@ class Rk4Kernel:
             ns[k] = n
         self._run_fn(self._handle, self._rows_p, *self._plan_p, len(plan))
 
+    def run_arrays(self, us: np.ndarray, hs: np.ndarray, ns: np.ndarray) -> None:
+        """:meth:`run` for a plan given as arrays: ``us`` (m, 7), ``hs`` (m,), ``ns`` (m,)."""
+        m = len(hs)
+        if m > self._size:
+            size = self._size
+            while size < m:
+                size *= 2
+            self._grow(size)
+        self._plan_u[:m] = us
+        self._plan_h[:m] = hs
+        self._plan_n[:m] = ns
+        self._run_fn(self._handle, self._rows_p, *self._plan_p, m)
+
     def exact(self, xs: np.ndarray, plan) -> np.ndarray:
         """The exact replay (:mod:`teleop.control.sensitivity`): for each (u, ΔU or None, h, n)
         of ``plan``, the sensitivity's jump under ΔU if given, then n steps of h of the

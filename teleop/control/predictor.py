@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from teleop.control.history import HeldInputHistory
-from teleop.control.integrate import integrate_held
+from teleop.control.integrate import integrate_window
 from teleop.robot.arm import ArmModel
 
 
@@ -42,5 +42,4 @@ def predict(
         X(t + ``horizon_s``), (14,); ``x`` itself when the horizon is 0.
     """
     shift = horizon_s if shift_s is None else shift_s
-    segments = history.segments(t_s, t_s + horizon_s, shift)
-    return integrate_held(arm, np.array(x, dtype=float), segments, max_step_s)
+    return integrate_window(arm, x, history, t_s, t_s + horizon_s, shift, max_step_s)
