@@ -115,12 +115,12 @@ def replay(
 def replay_identity(
     arm: ArmModel,
     x_start: np.ndarray,
-    segments: list[Segment],
-    max_step_s: float,
+    plan: tuple[np.ndarray, np.ndarray, np.ndarray],
     start_jump: np.ndarray | None = None,
 ) -> ReplayResult:
     """Replay with ∂X_P/∂D̂ from (29) with Φ0 ≈ I: the jumps summed without propagation.
 
+    ``plan`` is the window's held-input plan (``us``, ``hs``, ``ns``: ``HeldInputHistory.plan``);
     ``start_jump`` is ΔU of a shifted command instant exactly at the window start, if any.
     """
     ws = workspace(arm)
@@ -129,12 +129,11 @@ def replay_identity(
     s = np.zeros(2 * NQ) if start_jump is None else _jump(arm, q, start_jump)
     # A jump is zero in its position half, so only the velocity half of s ever changes.
     sv = s[NQ:]
-    prev = None
-    for seg in segments:
-        if prev is not None:
-            sv += np.negative(solve(arm.mass_matrix(q), seg.u - prev))
-        prev = seg.u
-        ws.held((seg,), max_step_s)
+    us, hs, ns = plan
+    for k in range(len(hs)):
+        if k:
+            sv += np.negative(solve(arm.mass_matrix(q), us[k] - us[k - 1]))
+        ws.run_arrays(us[k : k + 1], hs[k : k + 1], ns[k : k + 1])
     return ReplayResult(ws.x.copy(), s)
 
 
@@ -176,11 +175,12 @@ def replay_with_sensitivity(
         config: Estimator parameters (gradient mode, max step).
         fd_step_s: h of (91), in [s] (used by "finite-difference" only).
     """
-    segments = history.segments(t0_s, t1_s, d_hat_s)
     start_jump = history.jump_at(t0_s - d_hat_s)
     if config.gradient == "identity":
-        return replay_identity(arm, x_start, segments, config.max_step_s, start_jump)
+        plan = history.plan(t0_s, t1_s, d_hat_s, config.max_step_s)
+        return replay_identity(arm, x_start, plan, start_jump)
     if config.gradient == "exact":
+        segments = history.segments(t0_s, t1_s, d_hat_s)
         return replay_exact(arm, x_start, segments, config.max_step_s, start_jump)
     x_end = integrate_window(arm, x_start, history, t0_s, t1_s, d_hat_s, config.max_step_s)
     x_h = integrate_window(arm, x_start, history, t0_s, t1_s, d_hat_s + fd_step_s,
