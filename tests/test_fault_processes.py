@@ -246,7 +246,8 @@ def test_link_killed_and_restarted_under_direct_states(tmp_path, arm, nominal_ta
     """The states straight from the plant (``--states direct``): they keep coming while the
     link is away, and the operator, which sees the link's token go, stops sending at once
     (not only once the plant holds); with the new link it runs again after the re-arm. Every
-    command is accounted for: the link withdraws its token before it stops taking them."""
+    command is accounted for: the link withdraws its token, and takes commands for
+    STOP_GRACE_S more before it stops."""
     port = free_block(TRIO_PORTS)
     with Procs() as procs, open_session(ZenohConfig(listen=(ep(port + 9),))) as session:
         w = Watcher(session)
@@ -270,5 +271,5 @@ def test_link_killed_and_restarted_under_direct_states(tmp_path, arm, nominal_ta
         assert bed.report(f"link{i}")["channels"]["state"]["submitted"] == 0
     lost = report["ticks"] - sum(c["submitted"] for c in links)
     print(f"direct states: {lost} commands lost, {report['link_wait_states']} states waited")
-    assert 0 <= lost <= 3, (lost, report["coast_ticks"])  # only those on their way
+    assert lost == 0, (lost, report["coast_ticks"])  # the link took what came after its token
     check_plant(bed.report("plant1"), arm, w)

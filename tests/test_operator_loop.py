@@ -301,6 +301,8 @@ def test_while_the_plant_holds_the_delay_estimate_stays(arm, source, clock):
     assert set(d_held[hold - 1 : rearm]) == {d_held[hold - 1]}  # frozen through the hold
     assert abs(d_twin[rearm - 1] - d_twin[hold - 1]) > 0.1  # ... while the twin's moved on
     assert d_held[-1] != d_held[rearm - 1]  # and it adapts again after the re-arm
+    assert len(node.stats.reentry_times_s) == 1
+    assert node.stats.least_age_resets_s == [0.0]  # a re-entry keeps the least state age
     cmds, tele = held.new_commands(), held.new_telemetry()
     # no command, no trace row while held; in lockstep a NoCommand answers each of those ticks
     ticked = list(range(rearm, n))
@@ -630,7 +632,8 @@ def test_a_users_class_gets_the_measurement_instant_if_it_asks(arm):
 def test_the_truth_of_a_controller_that_takes_measurement_instants(arm):
     """join_truth: the command path's d(t) plus the state path's; for a controller that takes
     the states' measurement instants (``measured_at``), the state path's least d(t) so far,
-    restarting at each re-entry; a state the link never saw is NaN and leaves the least as it
+    restarting where the operator's least age did (``least_age_resets_s``: the start, a plant
+    restart; not a re-entry); a state the link never saw is NaN and leaves the least as it
     is. Against a direct computation."""
     from teleop.loop.recorder import join_truth
     from teleop.trace import RunTrace
@@ -647,7 +650,8 @@ def test_the_truth_of_a_controller_that_takes_measurement_instants(arm):
     full = join_truth(trace, report, command, state).delay_true_s
     np.testing.assert_array_equal(full[[0, 1, 2, 3, 5]], [0.6, 0.8, 0.55, 0.7, 0.9])
     assert np.isnan(full[4])
-    least = join_truth(trace, {**report, "measured_at": True, "reentry_times_s": [t[6]]},
+    least = join_truth(trace, {**report, "measured_at": True, "least_age_resets_s": [t[0], t[6]],
+                               "reentry_times_s": [t[3]]},
                        command, state).delay_true_s  # fmt: skip
     want = 0.5 + np.array([0.1, 0.1, 0.05, 0.05, np.nan, 0.05, 0.3, 0.3])
     np.testing.assert_array_equal(least, want)

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from teleop.clock import ClockMode
@@ -102,5 +103,27 @@ def test_a_watched_token_comes_and_goes_on_the_in_memory_bus():
     assert link.alive
     bus.withdraw("p/alive/link")
     assert not link.alive and link.losses == 1
-    bus.announce("p/alive/link")
-    assert bus.watch("p/alive/link").alive  # a watcher that comes later sees it at once
+    bus.announce("p/alive/plant")
+    assert bus.watch("p/alive/plant").alive  # a watcher that comes later sees it at once
+
+
+def test_the_state_truth_is_each_delivered_originals_delay_by_its_latest_submission():
+    """``PathStats``: a dropped message has no realized delay, a duplicate copy does not
+    replace its original's, and a seq used again (a restarted plant) takes the newest one."""
+    from teleop.link.records import Delivery
+    from teleop.loop.link import PathStats
+
+    def delivery(seq: int, fate: str = "delivered") -> Delivery:
+        return Delivery(seq=seq, payload=b"", t_send_s=0.0, base_delay_s=0.1, jitter_s=0.0,
+                        chosen_delay_s=0.1, release_s=0.1, fate=fate)  # fmt: skip
+
+    st = PathStats()
+    st.submitted(0, 0.1)
+    st.submitted(1, 0.1)
+    st.dropped(1)
+    st.forwarded(delivery(0), 0.12, 0.0)
+    st.forwarded(delivery(0, "duplicate"), 0.5, 0.0)
+    st.submitted(0, 0.2)  # a new plant's seq 0
+    st.forwarded(delivery(0), 0.25, 0.0)
+    assert list(st.truth_seq) == [0, 1, 0]
+    assert np.array_equal(np.array(st.truth_realized_s), [0.12, np.nan, 0.25], equal_nan=True)

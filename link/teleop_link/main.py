@@ -55,6 +55,11 @@ KEYS_HELP = (
 EXIT_HELP = "Exit status: 0 done, 2 no link answered within --timeout, rejected, or bad input."
 
 
+STOP_GRACE_S = 0.1
+"""Realtime: how long the link still takes arrivals after it withdrew its liveliness token as
+it stops [s]: an operator hears the token go within milliseconds, plus the tick it may be in."""
+
+
 class NoLinkAnswerError(Exception):
     """No link replied on the control key within the timeout."""
 
@@ -181,8 +186,10 @@ def serve(session, keys: Keys, config: LinkProcessConfig, started: str = "") -> 
         print(f"teleop link: {type(exc).__name__}: {zenoh_error_line(str(exc))}", file=sys.stderr)
         error = exc
     # The token goes first: an operator that takes its states from the plant (--states
-    # direct) stops sending before the link stops taking its commands.
+    # direct) stops sending when it hears, and what it sent meanwhile is still taken.
     transport.withdraw(keys.link_alive)
+    if not lockstep:
+        time.sleep(STOP_GRACE_S)
     node.stop()  # arrivals from now on are not taken: the report's counts stay put
     report = {**node.report(), "states": config.states.value}
     cmd = report["channels"][COMMAND]

@@ -21,7 +21,8 @@ class OperatorProcessConfig:
             as ``teleop experiment``; the link's flags are accepted and ignored: the true delay
             is the link's business).
         clock: realtime or lockstep.
-        state_timeout_s: Exit with an error if no state arrives for this long, in [s].
+        state_timeout_s: Exit with an error if no state arrives for this long, or (``states``
+            direct) the link's liveliness token is away that long, in [s].
         go_to_start_s: Realtime: duration of the move to the reference's start, in [s].
         trace_path: Where to write the run's ``timeseries.csv`` at exit, if anywhere.
         stats_path: Where to write the tick statistics (JSON) at exit, if anywhere.
@@ -36,7 +37,10 @@ class OperatorProcessConfig:
     scenario: Scenario = field(default_factory=Scenario)
     clock: ClockMode = flag(ClockMode.REALTIME, help="realtime or lockstep")
     state_timeout_s: float = flag(
-        10.0, name="--state-timeout", help="exit with an error after this long without a state [s]"
+        10.0,
+        name="--state-timeout",
+        help="exit with an error after this long without a state (with --states direct, or "
+        "without the link's liveliness token) [s]",
     )
     go_to_start_s: float = flag(
         3.0,

@@ -48,8 +48,8 @@ class HeldInputHistory:
         self._keep_s = float(keep_s)
         self._times: list[float] = []
         self._values: list[np.ndarray] = []
-        # The same record as arrays, for :meth:`plan`: rows [lo, lo + len) of fresh buffers
-        # (a new pair when full: the rows handed out by value() stay as they were).
+        # The same record as arrays, for :meth:`plan`: rows [lo, lo + len) of the buffers,
+        # copied into a new, larger pair when full (never moved in place).
         self._t_buf = np.empty(_BUFFER_START)
         self._v_buf = np.empty((_BUFFER_START, len(self._initial)))
         self._lo = 0

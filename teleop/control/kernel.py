@@ -232,12 +232,16 @@ class Rk4Kernel:
         """``plan`` as a sequence, the plan buffers grown to hold it (their contents are not
         kept)."""
         plan = plan if isinstance(plan, list | tuple) else list(plan)
+        self._reserve_rows(len(plan))
+        return plan
+
+    def _reserve_rows(self, m: int) -> None:
+        """The plan buffers grown to hold ``m`` rows (their contents are not kept)."""
         size = self._size
-        while size < len(plan):
+        while size < m:
             size *= 2
         if size != self._size:
             self._grow(size)
-        return plan
 
     def run(self, plan) -> None:
         """For each (u, h, n) of ``plan`` in turn, n steps of h under u, on the rows."""
@@ -252,11 +256,7 @@ class Rk4Kernel:
     def run_arrays(self, us: np.ndarray, hs: np.ndarray, ns: np.ndarray) -> None:
         """:meth:`run` for a plan given as arrays: ``us`` (m, 7), ``hs`` (m,), ``ns`` (m,)."""
         m = len(hs)
-        if m > self._size:
-            size = self._size
-            while size < m:
-                size *= 2
-            self._grow(size)
+        self._reserve_rows(m)
         self._plan_u[:m] = us
         self._plan_h[:m] = hs
         self._plan_n[:m] = ns

@@ -174,13 +174,20 @@ class PathStats:
         self.release_error_s = array("d")  # forward time - scheduled release, every copy
         self.truth_seq = array("q")  # seq -> base delay d(t_send) of every submitted message
         self.truth_base_s = array("d")
-        self.truth_realized_s: dict[int, float] = {}  # seq -> realized delay of its original
+        self.truth_realized_s = array("d")  # ... and the delay its original took (NaN: none)
+        self._pending: dict[int, int] = {}  # seq -> its row, submitted and not yet delivered
 
     def submitted(self, seq: int, base_s: float) -> None:
         """Record the base delay a message got (ground truth for the trace)."""
         if seq >= 0 and len(self.truth_seq) < MAX_SAMPLES:
+            self._pending[seq] = len(self.truth_seq)  # a reused seq (a new plant): the newest
             self.truth_seq.append(seq)
             self.truth_base_s.append(base_s)
+            self.truth_realized_s.append(math.nan)
+
+    def dropped(self, seq: int) -> None:
+        """A submitted message will not be delivered: it took no delay."""
+        self._pending.pop(seq, None)
 
     def forwarded(self, d: Delivery, realized_s: float, release_error_s: float) -> None:
         """Record one forwarded copy: delay stats for originals, timing error for all."""
@@ -188,8 +195,9 @@ class PathStats:
             self.release_error_s.append(release_error_s)
         if d.fate != "delivered":
             return
-        if d.seq >= 0 and len(self.truth_realized_s) < MAX_SAMPLES:
-            self.truth_realized_s.setdefault(d.seq, realized_s)
+        row = self._pending.pop(d.seq, None) if d.seq >= 0 else None
+        if row is not None:
+            self.truth_realized_s[row] = realized_s
         self.delivered += 1
         self.sum_chosen_s += d.chosen_delay_s
         self.sum_realized_s += realized_s
@@ -432,6 +440,7 @@ class LinkNode:
             if record.fate != "duplicate":
                 self.stats[channel].submitted(seq, record.base_delay_s)
             if isinstance(record, Drop) and seq >= 0:
+                self.stats[channel].dropped(seq)
                 self._telemetry(channel, seq, "dropped", record.base_delay_s, None, t_s)
 
     def _seq_of(self, channel: str, payload: bytes) -> int | None:
@@ -473,9 +482,8 @@ class LinkNode:
         ``realized``: the delay each delivered message took (its original: jitter and a
         FIFO wait included, in lockstep exactly), for the state path's truth."""
         st = self.stats[channel]
-        if realized:
-            return dict(st.truth_realized_s)
-        return dict(zip(st.truth_seq, st.truth_base_s, strict=True))
+        values = st.truth_realized_s if realized else st.truth_base_s
+        return {s: v for s, v in zip(st.truth_seq, values, strict=True) if not math.isnan(v)}
 
     # -- control ---------------------------------------------------------------------------------
 
@@ -573,7 +581,9 @@ class LinkNode:
                 "truth": {
                     "seq": list(st.truth_seq),
                     "base_delay_s": list(st.truth_base_s),
-                    "realized_delay_s": [st.truth_realized_s.get(s) for s in st.truth_seq],
+                    "realized_delay_s": [
+                        None if math.isnan(v) else v for v in st.truth_realized_s
+                    ],  # fmt: skip
                 },
             }
         return {

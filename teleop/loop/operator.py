@@ -14,12 +14,14 @@ and ticks the controller on it (the paper's
   first state, and with no state :data:`COAST_PERIODS` periods after its last tick it ticks
   on the state it holds (up to :data:`COAST_LIMIT_PERIODS` after the last state); the command
   is committed at its true send time, after the compute time, so the held-input history holds
-  true send times.
+  true send times. With the states direct from the plant (``--states direct``) it ticks only
+  while the link's liveliness token is there.
 
 Measurement instants: the plant stamps each state with its own clock, so the operator knows a
 state's age at a tick (the tick time minus the stamp) up to the offset between the two clocks.
-``OperatorNode._measurement_instant`` takes the least age seen since the controller (re)started
-or the plant restarted as the loop's constant part (it is in D̂, as the paper's model has it),
+``OperatorNode._measurement_instant`` takes the least age seen since the run started or the
+plant restarted (a re-entry keeps it: it is the path's, not the controller's) as the loop's
+constant part (it is in D̂, as the paper's model has it),
 and places a state older than that at t_m = t − its excess age (t itself within float
 rounding); a state more than :data:`~teleop.control.controller.MAX_MEASUREMENT_LAG_S` older
 makes its age the least (a clock that jumped). The built-in controller gets t_m
@@ -150,7 +152,8 @@ class OperatorLoopConfig:
             (in realtime including the move to the start).
         clock: realtime (t = the operator's clock since the first state) or lockstep (t = the
             tick time of each StateBatch, the plant's simulated time).
-        state_timeout_s: Realtime: exit with an error if no state arrives for this long, in [s].
+        state_timeout_s: Realtime: exit with an error if no state arrives for this long, or the
+            link is away that long (``run_realtime``'s ``link``), in [s].
         go_to_start_s: Realtime: if the first measured pose is more than 0.01 rad from the
             reference's start, a C5 segment of this length is prepended to get there, in [s].
             Also the shortest blend of a re-entry.
@@ -193,6 +196,9 @@ class OperatorStats:
     ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
     operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
+    ``least_age_resets_s``: the tick times at which the least state age started again: the
+    first tick, the first after a plant restart or a clock jump (the truth's least restarts
+    there: :func:`teleop.loop.recorder.join_truth`).
     ``link_wait_states``: realtime with the states direct from the plant, states taken while
     the link's liveliness token was away and not ticked on (no command would have reached the
     plant); ``link_losses``: how many times it went away.
@@ -210,6 +216,7 @@ class OperatorStats:
     link_wait_states: int = 0
     link_losses: int = 0
     reentry_times_s: list[float] = field(default_factory=list)
+    least_age_resets_s: list[float] = field(default_factory=list)
     compute_times_s: list[float] = field(default_factory=list)
     state_ages_s: list[float] = field(default_factory=list)  # realtime: wall age at each tick
 
@@ -231,6 +238,7 @@ class OperatorStats:
             "link_losses": self.link_losses,
             "reentries": len(self.reentry_times_s),
             "reentry_times_s": list(self.reentry_times_s),
+            "least_age_resets_s": list(self.least_age_resets_s),
             "compute_time_p50_ms": cpu["median"],
             "compute_time_p99_ms": cpu["p99"],
             "compute_time_max_ms": cpu["max"],
@@ -298,7 +306,7 @@ class OperatorNode:
         self._last_tick_s: float | None = None  # realtime: the time of the last tick
         self._telemetry_seq = 0  # of the next ControllerTelemetry
         self._delay_estimate_s = float(config.controller.initial_estimate_s)  # the last published
-        self._least_age_s = np.inf  # the least state age since the controller (re)started
+        self._least_age_s = np.inf  # the least state age since the start or a plant restart
 
     @property
     def plant_holds(self) -> bool:
@@ -436,16 +444,17 @@ class OperatorNode:
 
     def _measurement_instant(self, t_s: float, state: JointState) -> tuple[float, float]:
         """When ``state`` was measured, on the tick clock: ``t_s`` minus its age beyond the least
-        age seen since the controller (re)started or the plant restarted (the module's text);
+        age seen since the run started or the plant restarted (the module's text);
         ``t_s`` itself within TIME_TOL_S. And by how much it lowered the least age, [s] (0 for
         the first state and for a state no fresher than the least). Updates the least age: a
         state more than MAX_MEASUREMENT_LAG_S older than it makes its age the least (a clock
         that jumped)."""
         age = t_s - state.t_s
         least = self._least_age_s
-        if age - least > MAX_MEASUREMENT_LAG_S:
-            least = self._least_age_s = age
-        fresher_by = least - age if np.isfinite(least) and age < least else 0.0
+        if not np.isfinite(least) or age - least > MAX_MEASUREMENT_LAG_S:
+            least = self._least_age_s = age  # a new baseline: the truth's least restarts too
+            self.stats.least_age_resets_s.append(float(t_s))
+        fresher_by = least - age if age < least else 0.0
         self._least_age_s = min(least, age)
         lag = age - self._least_age_s
         return (t_s if lag <= TIME_TOL_S else t_s - lag), fresher_by
@@ -494,7 +503,6 @@ class OperatorNode:
         restart = replace(cfg, initial_estimate_s=d_hat)
         cls = controller_class(restart)
         self.controller = cls(self.arm, self.reference, restart, gravity_hold(self.arm, q_h))
-        self._least_age_s = np.inf
         self.stats.reentry_times_s.append(float(t_s))
 
     def _compute(self, t_s: float, x: np.ndarray, adapt: bool,

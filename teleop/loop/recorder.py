@@ -11,9 +11,10 @@ impairment that is exactly the command path's d(t_k).
 That is the delay a controller has to estimate when it takes each state as measured at its
 tick. One that takes the states' measurement instants (the built-in controller,
 :mod:`teleop.control.controller`) measures the part of a state's delay beyond the least seen
-since it (re)started, and estimates only the rest: for it the state path's part is the least
-delay of the states used so far, from its start or its last re-entry (the operator's report
-says which controller it ran: ``measured_at``, ``reentry_times_s``). The states' delays are the
+since the run started, and estimates only the rest: for it the state path's part is the least
+delay of the states used so far, from the start or the last plant restart (the operator's
+report says which controller it ran and where its least age started again: ``measured_at``,
+``least_age_resets_s``). The states' delays are the
 ones they took, not their path's base d(t): jitter that can shorten a state's delay lowers
 that least, and D̂ with it.
 """
@@ -100,10 +101,11 @@ def join_truth(
     the paper's D is), ``state_truth`` the delay each state took (:meth:`LinkNode.truth` with
     ``realized``: its jitter included, which a measured state really had). The seqs come from
     the operator's report (``command_seq``, ``state_seq``); with its ``measured_at`` true, the
-    state path's part is its least delay so far, restarting at each of ``reentry_times_s`` (the
-    module's text). A tick whose command or state the link never saw
-    (a link restarted mid-run) gets NaN. With the report's ``states`` "direct" the states did
-    not pass the link: the state path's part is 0.
+    state path's part is its least delay so far, restarting where the operator's least age did
+    (``least_age_resets_s``: the start, a plant restart, a clock jump; the module's text). A
+    tick whose command or state the link never saw (a link restarted mid-run) gets NaN. With
+    the report's ``states`` "direct" the states did not pass the link: the state path's part
+    is 0.
     """
     nan = float("nan")
     command = np.array([command_truth.get(c, nan) for c in operator_report["command_seq"]], float)
@@ -117,7 +119,7 @@ def join_truth(
             f"{len(trace.t_s)} ticks, {len(command)} command seqs, {len(state)} state seqs"
         )
     if operator_report.get("measured_at") and state.size:
-        starts = np.searchsorted(trace.t_s, operator_report.get("reentry_times_s", []))
+        starts = np.searchsorted(trace.t_s, operator_report.get("least_age_resets_s", []))
         least = state.copy()
         for lo, hi in itertools.pairwise([0, *starts.tolist(), state.size]):
             if hi > lo:

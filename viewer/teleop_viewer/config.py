@@ -93,7 +93,7 @@ class ViewerConfig:
             ``serve`` and ``spawn`` are set.
         monitor_all: Subscribe to every key under the prefix (``<prefix>/**``), counting the
             commands and anything a stranger puts there too; False: only the keys it logs
-            (:data:`teleop_viewer.sink.LOGGED_SUFFIXES`), which spares the viewer, the
+            (:func:`teleop_viewer.sink.subscribed_keys`), which spares the viewer, the
             operator and the link a copy of every command.
         loop: The loop's timers and sizes.
     """

@@ -19,10 +19,11 @@ entities of :mod:`teleop.recording.paths`:
                                   /viewer/missed/<key> (gaps in ``seq``: samples the viewer
                                   never saw, lost upstream or dropped by its ring buffer)
 
-The state reaches the bus twice (``state/raw`` from the plant, ``state`` forwarded by the link):
-only ``state/raw``, the plant's truth, is logged, unless no ``state/raw`` has been seen.
+Where the link carries the states, each reaches the bus twice (``state/raw`` from the plant,
+``state`` forwarded by the link; with ``--states direct`` only the first): only ``state/raw``,
+the plant's truth, is logged, unless no ``state/raw`` has been seen.
 Commands and lockstep batches are counted, not logged (the telemetry carries what they hold);
-the viewer only receives them with ``--monitor-all`` (:data:`LOGGED_SUFFIXES`).
+the viewer only receives them with ``--monitor-all`` (:func:`subscribed_keys`).
 
 The high-rate streams go through :class:`~teleop_viewer.columns.ScalarColumns` (a few µs per
 message); the caller calls :meth:`ViewerSink.flush` every ~0.25 s. Nothing the sink receives can
@@ -57,23 +58,17 @@ from teleop.robot.arm import ARM_JOINTS
 from teleop_viewer.columns import PoseColumns, ScalarColumns
 from teleop_viewer.timelines import FrameGate, TimeMapper
 
-LOGGED_SUFFIXES = (
-    "state/raw",
-    "state",
-    "telemetry/controller",
-    "telemetry/link",
-    "status/plant",
-    "link/changes",
-)
-"""The keys (under the prefix) whose messages the sink logs: what the viewer subscribes to
-unless ``--monitor-all``. Commands and lockstep batches, which it only counts, stay off: every
-command would otherwise reach the viewer twice (``cmd/raw`` from the operator, ``cmd`` from the
-link), a sixth of the viewer's CPU at 100 Hz (docs/performance.md)."""
-
 
 def subscribed_keys(keys: Keys, monitor_all: bool) -> tuple[str, ...]:
-    """The key expressions the viewer subscribes to: ``<prefix>/**``, or the logged ones."""
-    return (keys.all,) if monitor_all else tuple(f"{keys.prefix}/{s}" for s in LOGGED_SUFFIXES)
+    """The key expressions the viewer subscribes to: ``<prefix>/**``, or those whose messages
+    the sink logs, ``state/raw`` first (unless ``--monitor-all``). Commands and lockstep
+    batches, which it only counts, stay off: every command would otherwise reach the viewer
+    twice (``cmd/raw`` from the operator, ``cmd`` from the link), a sixth of the viewer's CPU at
+    100 Hz (docs/performance.md)."""
+    if monitor_all:
+        return (keys.all,)
+    return (keys.state_raw, keys.state, keys.controller_telemetry, keys.link_telemetry,
+            keys.plant_status, keys.link_changes)  # fmt: skip
 
 
 LINK_CHANGES = "/link/changes"
