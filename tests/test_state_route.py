@@ -127,3 +127,38 @@ def test_the_state_truth_is_each_delivered_originals_delay_by_its_latest_submiss
     st.forwarded(delivery(0), 0.25, 0.0)
     assert list(st.truth_seq) == [0, 1, 0]
     assert np.array_equal(np.array(st.truth_realized_s), [0.12, np.nan, 0.25], equal_nan=True)
+
+
+@pytest.mark.integration
+def test_a_replacement_links_token_declared_before_the_old_one_goes_keeps_it_present():
+    """Over Zenoh: a second link's token appears before the first one's session closes; the
+    first one's going does not leave the watcher thinking no link is there (here Zenoh keeps the
+    key alive and says nothing; were a DELETE to come, the watcher asks whether another token
+    is still declared). Once the second goes too, no link is there."""
+    import time
+
+    from ports import free_port
+    from procs import wait_until
+
+    from teleop.clock import WallClock
+    from teleop.transport.zenoh_io import ZenohConfig, ZenohTransport, open_session
+
+    keys = Keys("test/route")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(ZenohConfig(listen=(ep,))) as watcher:
+        link = ZenohTransport(watcher, WallClock()).watch(keys.link_alive)
+        with open_session(ZenohConfig(connect=(ep,))) as first:
+            token = first.liveliness().declare_token(keys.link_alive)  # kept: dropped, it goes
+            wait_until(lambda: link.alive, 10.0, what="the first link's token")
+            second_session = open_session(ZenohConfig(connect=(ep,)))
+            second = second_session.liveliness().declare_token(keys.link_alive)
+            time.sleep(0.2)  # the second token is known before the first one goes
+            del token  # goes with its session, just below
+        t_end = time.monotonic() + 1.0  # its session closed: the key is still alive
+        while time.monotonic() < t_end:
+            assert link.alive
+            time.sleep(0.01)
+        second.undeclare()
+        second_session.close()
+        wait_until(lambda: not link.alive, 10.0, what="no token")
+        assert link.losses == 1

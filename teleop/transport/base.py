@@ -72,7 +72,7 @@ class Presence:
     Set from a transport thread, read by a loop: a bool attribute, nothing to lock.
 
     Attributes:
-        alive: The token is declared now.
+        alive: A token is declared now.
         losses: How many times it went away (a process that died or closed its session).
     """
 
@@ -81,7 +81,7 @@ class Presence:
         self.losses = 0
 
     def declared(self) -> None:
-        """The token appeared."""
+        """A token appeared (or is still there)."""
         self.alive = True
 
     def undeclared(self) -> None:

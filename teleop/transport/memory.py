@@ -108,23 +108,25 @@ class MemoryBus:
         return len(self._routes.get(key, ()))
 
     def announce(self, key: str) -> None:
-        """Record a liveliness token."""
-        self.tokens.add(key)
-        if key in self._presences:
+        """Record a liveliness token (one per key)."""
+        if key not in self.tokens and key in self._presences:
             self._presences[key].declared()
+        self.tokens.add(key)
 
     def watch(self, key: str) -> Presence:
         """Whether a token on exactly ``key`` is announced (and not withdrawn)."""
-        presence = self._presences.setdefault(key, Presence())
-        if key in self.tokens:
-            presence.declared()
+        presence = self._presences.get(key)
+        if presence is None:
+            presence = self._presences[key] = Presence()
+            if key in self.tokens:
+                presence.declared()
         return presence
 
     def withdraw(self, key: str) -> None:
         """Take a liveliness token away (a process that died)."""
-        self.tokens.discard(key)
-        if key in self._presences:
+        if key in self.tokens and key in self._presences:
             self._presences[key].undeclared()
+        self.tokens.discard(key)
 
     # -- for drivers and tests -------------------------------------------------------------------
 

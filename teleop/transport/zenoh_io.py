@@ -734,16 +734,22 @@ class ZenohTransport:
     def watch(self, key: str) -> Presence:
         """Follow the liveliness token on ``key`` (one already declared is reported at once:
         ``history``); a killed process's token goes within milliseconds, a stalled one's when
-        its session's lease expires (docs/transport.md)."""
+        its session's lease expires (docs/transport.md). When one goes, the watcher asks
+        whether another is still declared (a restarted process whose token came first): the
+        presence is away only for that question's time then."""
         presence = Presence()
+        liveliness = self.session.liveliness()
 
         def on(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.PUT:
                 presence.declared()
-            else:
-                presence.undeclared()
+                return
+            presence.undeclared()
+            with contextlib.suppress(zenoh.ZError):
+                if any(r.ok is not None for r in liveliness.get(key, timeout=1.0)):
+                    presence.declared()
 
-        self._keep.append(self.session.liveliness().declare_subscriber(key, on, history=True))
+        self._keep.append(liveliness.declare_subscriber(key, on, history=True))
         return presence
 
 
