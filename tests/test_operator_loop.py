@@ -515,12 +515,12 @@ def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm)
     the loop takes them but sends nothing (its commands would reach no one), and does not
     coast; once the link is back it ticks again, D̂ not adapting on the first tick (the loop
     had stopped). Away from the start, the run starts when the link comes. Away for
-    ``state_timeout_s``: one line."""
+    ``state_timeout_s``: one line. A state forwarded by the link as well: one line."""
     from teleop.errors import TeleopError
     from teleop.loop.operator import run_realtime
 
     bench = realtime_bench(arm, 1.0)
-    arrivals = [(k / RATE_HZ, joint_state(k, wobble(k))) for k in range(120)]
+    arrivals = [(k / RATE_HZ, joint_state(k, wobble(k)), KEYS.state_raw) for k in range(120)]
     link = ScriptedPresence(bench.clock, [(0.0, 0.055), (0.295, 0.445)])
     run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link)
     stats = bench.node.stats
@@ -539,6 +539,13 @@ def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm)
         run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link)
     # seen last with state 49 at 0.49 s; the states kept coming: the link's absence ended it
     assert bench.clock.now_s() == pytest.approx(0.49 + 0.3)
+    # a link that forwards the states as well (on ``state``) would bypass its own state path
+    bench = realtime_bench(arm, 1.0)
+    forwarded = [*arrivals[:10], (0.1, joint_state(10, wobble(10)), KEYS.state)]
+    with pytest.raises(TeleopError, match="the link forwards the states"):
+        run_realtime(bench.node, ScriptedInbox(bench.clock, forwarded),
+                     ScriptedPresence(bench.clock, []))  # fmt: skip
+    assert bench.node.stats.ticks == 10
 
 
 def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):

@@ -162,3 +162,24 @@ def test_a_replacement_links_token_declared_before_the_old_one_goes_keeps_it_pre
         second_session.close()
         wait_until(lambda: not link.alive, 10.0, what="no token")
         assert link.losses == 1
+
+
+@pytest.mark.integration
+def test_an_operator_with_direct_states_beside_a_link_that_forwards_them_stops_in_one_line():
+    """A hand-started mismatch: the link carries the state path (its default), the operator
+    was told ``--states direct``. Taking the plant's states would bypass the link's state
+    impairment, so the operator stops at the first forwarded state, in one line, exit 2."""
+    from ports import free_block
+    from procs import Procs
+    from testbed import TRIO_PORTS, start_trio
+
+    port = free_block(TRIO_PORTS)
+    with Procs() as procs:
+        plant, link, operator = start_trio(procs, port, 0.2, ["--states", "direct"])
+        assert operator.popen.wait(timeout=60) == 2, operator.log_text()
+        errors = [line for line in operator.log_text().splitlines()
+                  if line.startswith("teleop operator: error")]  # fmt: skip
+        procs.stop(link)
+        procs.stop(plant)
+    assert len(errors) == 1 and "the link forwards the states" in errors[0], errors
+    assert "Traceback" not in operator.log_text()

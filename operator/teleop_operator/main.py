@@ -120,6 +120,8 @@ def run_command(args: argparse.Namespace) -> int:
         subscribed = [state_key, keys.plant_status]
         direct = config.states is StateRoute.DIRECT  # then the link's token tells it is there
         link = transport.watch(keys.link_alive) if direct else None
+        if direct:  # and a link that forwards the states too is refused (run_realtime)
+            subscribed.append(keys.state)
         if config.control_cpu is None:
             inbox = transport.subscribe(subscribed)
         else:  # the control loop alone on its CPU, Zenoh's threads (and any other) off it

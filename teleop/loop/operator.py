@@ -618,11 +618,14 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
         inbox: Its states and PlantStatus messages.
         link: With the states direct from the plant (``--states direct``), the link's
             liveliness: while its token is away the loop takes states but does not tick (its
-            commands would reach no one; counted in ``link_wait_states``). None: the states
-            come through the link, which a link that is away stops as well.
+            commands would reach no one; counted in ``link_wait_states``); and a state the link
+            forwards (on ``state``, where the inbox listens too) ends the run: that link
+            carries the state path, which would be bypassed. None: the states come through the
+            link, which a link that is away stops as well.
 
     Raises:
-        TeleopError: nothing received for ``state_timeout_s``, or the link away that long.
+        TeleopError: nothing received for ``state_timeout_s``, the link away that long, or
+            (``link``) a state forwarded by the link.
     """
     cfg, clock = node.config, node.clock
     period = cfg.controller.period_s
@@ -653,6 +656,11 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
         while sample is not None:
             if sample.key == node.keys.plant_status:
                 node.on_status(sample.payload)
+            elif link is not None and sample.key == node.keys.state:
+                raise TeleopError(
+                    f"the link forwards the states (on {node.keys.state}): its state path is in "
+                    "use; start it with --states direct too, or this operator without it"
+                )
             else:
                 if taken:
                     node.stats.skipped_states += 1
