@@ -75,8 +75,15 @@ def test_the_array_plan_is_the_segments_plan_bit_for_bit():
     inputs, step lengths and step counts, bit for bit, over random histories (pruned and
     grown past their buffers), windows (before the first command, across it, shorter than the
     tolerance, ending on a switch), shifts and step limits."""
+    from math import ceil
+
     from teleop.control.history import BREAKPOINT_TOL_S
-    from teleop.control.integrate import _plan
+
+    def _plan(segments, max_step_s):  # the rule, one segment at a time
+        for seg in segments:
+            length = seg.end_s - seg.start_s
+            n = max(1, ceil(length / max_step_s - 1e-9))
+            yield seg.u, length / n, n
 
     rng = np.random.default_rng(7)
     for trial in range(40):

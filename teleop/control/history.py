@@ -128,9 +128,8 @@ class HeldInputHistory:
         self, a_s: float, b_s: float, shift_s: float, max_step_s: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The RK4 plan of :meth:`segments` (``a_s``, ``b_s``, ``shift_s``), computed on arrays:
-        for each segment its input, and ``n`` equal steps ``h`` of at most ``max_step_s``, the
-        same numbers as ``teleop.control.integrate`` plans from the segments, bit
-        for bit, without a Python step per segment.
+        for each segment its input, and ``n`` = max(1, ⌈length / ``max_step_s`` − 1e-9⌉) equal
+        steps of ``h`` = length / n, without a Python step per segment.
 
         Returns:
             ``us`` (m, 7), ``hs`` (m,) [s], ``ns`` (m,) int64; m = 0 if b − a is below the

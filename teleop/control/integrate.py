@@ -13,7 +13,7 @@ order and Pinocchio's same ``aba``: the result is again the same bit for bit.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from math import ceil
 from weakref import WeakKeyDictionary
 
@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from teleop.control import kernel
-from teleop.control.history import HeldInputHistory, Segment
+from teleop.control.history import HeldInputHistory
 from teleop.robot.arm import NQ, ArmModel
 
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -187,10 +187,6 @@ class Rk4Workspace:
         self.steps(u, h, 1)
         return self.inside_limits(stages=True)
 
-    def held(self, segments: Sequence[Segment], max_step_s: float) -> None:
-        """Integrate across consecutive held-input segments, as :func:`integrate_held`."""
-        self.run(_plan(segments, max_step_s))
-
     def run_arrays(self, us: np.ndarray, hs: np.ndarray, ns: np.ndarray) -> None:
         """:meth:`run` for a plan given as arrays (``HeldInputHistory.plan``): ``us`` (m, 7),
         ``hs`` (m,), ``ns`` (m,); the kernel takes them as they are."""
@@ -198,14 +194,6 @@ class Rk4Workspace:
             self.run_numpy(zip(us, hs.tolist(), ns.tolist(), strict=True))
         else:
             self.kernel.run_arrays(us, hs, ns)
-
-
-def _plan(segments: Sequence[Segment], max_step_s: float):
-    """(u, h, n) of each segment: ``n`` equal steps ``h`` of at most ``max_step_s``."""
-    for seg in segments:
-        length = seg.end_s - seg.start_s
-        n = max(1, ceil(length / max_step_s - 1e-9))
-        yield seg.u, length / n, n
 
 
 _WORKSPACES: WeakKeyDictionary[ArmModel, Rk4Workspace] = WeakKeyDictionary()
@@ -228,8 +216,12 @@ def integrate_window(
     shift_s: float,
     max_step_s: float,
 ) -> np.ndarray:
-    """:func:`integrate_held` across ``history.segments(a_s, b_s, shift_s)``, with the plan
-    computed on arrays (``HeldInputHistory.plan``): the same result, bit for bit.
+    """Integrate f0 from ``x`` over [``a_s``, ``b_s``] under the held signal s ↦ U(s −
+    ``shift_s``) of ``history``.
+
+    Each held interval (``HeldInputHistory.plan``) is integrated with its own input, in equal
+    RK4 steps of at most ``max_step_s``; an interval is never straddled by a step, so the
+    zero-order hold is exact.
 
     Returns:
         The state at ``b_s``, (14,) (a new array).
@@ -237,21 +229,4 @@ def integrate_window(
     ws = workspace(arm)
     ws.load(x)
     ws.run_arrays(*history.plan(a_s, b_s, shift_s, max_step_s))
-    return ws.x.copy()
-
-
-def integrate_held(
-    arm: ArmModel, x: np.ndarray, segments: Sequence[Segment], max_step_s: float
-) -> np.ndarray:
-    """Integrate f0 from ``x`` across consecutive held-input segments.
-
-    Each segment is integrated with its own held input, in equal RK4 steps of at most
-    ``max_step_s``; a segment is never straddled by a step, so the zero-order hold is exact.
-
-    Returns:
-        The state at the end of the last segment, (14,) (a new array).
-    """
-    ws = workspace(arm)
-    ws.load(x)
-    ws.held(segments, max_step_s)
     return ws.x.copy()
