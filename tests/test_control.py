@@ -98,7 +98,7 @@ def test_the_array_plan_is_the_segments_plan_bit_for_bit():
             a = float(rng.uniform(t0 - 0.5, last + 0.5))
             b = a + float(rng.choice([0.0, BREAKPOINT_TOL_S / 2, rng.uniform(0, 1.2)]))
             if rng.random() < 0.2 and len(h):  # a window ending on a (shifted) switch
-                b = h._times[int(rng.integers(len(h)))] + shift
+                b = float(h._times()[int(rng.integers(len(h)))]) + shift
                 a = min(a, b)
             step = float(rng.choice([0.001, 0.01, 0.0037]))
             want = list(_plan(h.segments(a, b, shift), step))

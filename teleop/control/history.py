@@ -8,7 +8,6 @@ initial input (the gravity-holding torque at the initial pose; docs/numerics.md)
 
 from __future__ import annotations
 
-from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,13 +45,12 @@ class HeldInputHistory:
     def __init__(self, initial_u: np.ndarray, keep_s: float) -> None:
         self._initial = np.array(initial_u, dtype=float)
         self._keep_s = float(keep_s)
-        self._times: list[float] = []
-        self._values: list[np.ndarray] = []
-        # The same record as arrays, for :meth:`plan`: rows [lo, lo + len) of the buffers,
-        # copied into a new, larger pair when full (never moved in place).
+        # The record: rows [lo, lo + n) of the buffers, copied into a new, larger pair when
+        # full (a row, once written, never changes: value() hands out rows).
         self._t_buf = np.empty(_BUFFER_START)
         self._v_buf = np.empty((_BUFFER_START, len(self._initial)))
         self._lo = 0
+        self._n = 0
 
     @property
     def initial_u(self) -> np.ndarray:
@@ -60,43 +58,52 @@ class HeldInputHistory:
         return self._initial.copy()
 
     def __len__(self) -> int:
-        return len(self._times)
+        return self._n
+
+    def _times(self) -> np.ndarray:
+        """The command times held, in order (a view)."""
+        return self._t_buf[self._lo : self._lo + self._n]
+
+    def _row(self, i: int) -> np.ndarray:
+        """The i-th command held (a view), or the initial input for i < 0."""
+        return self._initial if i < 0 else self._v_buf[self._lo + i]
+
+    def _index(self, r_s: float) -> int:
+        """The index of the command in force at ``r_s`` (−1: none yet)."""
+        return int(np.searchsorted(self._times(), r_s + BREAKPOINT_TOL_S, side="right")) - 1
 
     def append(self, t_s: float, u: np.ndarray) -> None:
         """Record that ``u`` is held from ``t_s`` on; times must increase strictly."""
-        if self._times and not t_s > self._times[-1]:
-            raise ValueError(f"command time {t_s} does not follow {self._times[-1]}")
-        n = len(self._times)
-        if self._lo + n == len(self._t_buf):  # full: the live rows into new, larger buffers
+        lo, n = self._lo, self._n
+        if n and not t_s > self._t_buf[lo + n - 1]:
+            raise ValueError(f"command time {t_s} does not follow {self._t_buf[lo + n - 1]}")
+        if lo + n == len(self._t_buf):  # full: the live rows into new, larger buffers
             size = max(_BUFFER_START, 2 * (n + 1))
             t_buf, v_buf = np.empty(size), np.empty((size, self._v_buf.shape[1]))
-            t_buf[:n] = self._t_buf[self._lo : self._lo + n]
-            v_buf[:n] = self._v_buf[self._lo : self._lo + n]
+            t_buf[:n] = self._t_buf[lo : lo + n]
+            v_buf[:n] = self._v_buf[lo : lo + n]
             self._t_buf, self._v_buf, self._lo = t_buf, v_buf, 0
         self._t_buf[self._lo + n] = t_s
         self._v_buf[self._lo + n] = u
-        self._times.append(float(t_s))
-        self._values.append(np.array(u, dtype=float))
-        if len(self._times) > 64 and self._times[-1] - self._times[32] > self._keep_s:
+        self._n = n + 1
+        times = self._times()
+        if self._n > 64 and times[-1] - times[32] > self._keep_s:
             # Drop in blocks so pruning costs O(1) amortized.
-            cut = bisect_right(self._times, self._times[-1] - self._keep_s) - 1
+            cut = int(np.searchsorted(times, times[-1] - self._keep_s, side="right")) - 1
             if cut > 0:
-                del self._times[:cut]
-                del self._values[:cut]
                 self._lo += cut
+                self._n -= cut
 
     def value(self, r_s: float) -> np.ndarray:
-        """U(r): the command in force at time ``r_s``, (7,), in [N·m]."""
-        i = bisect_right(self._times, r_s + BREAKPOINT_TOL_S) - 1
-        return self._initial if i < 0 else self._values[i]
+        """U(r): the command in force at time ``r_s``, (7,), in [N·m] (not to be written to)."""
+        return self._row(self._index(r_s))
 
     def jump_at(self, r_s: float) -> np.ndarray | None:
         """ΔU = U_j − U_{j−1} if a command was issued at ``r_s`` (within the tolerance)."""
-        i = bisect_right(self._times, r_s + BREAKPOINT_TOL_S) - 1
-        if i < 0 or abs(self._times[i] - r_s) > BREAKPOINT_TOL_S:
+        i = self._index(r_s)
+        if i < 0 or abs(self._times()[i] - r_s) > BREAKPOINT_TOL_S:
             return None
-        prev = self._initial if i == 0 else self._values[i - 1]
-        return self._values[i] - prev
+        return self._row(i) - self._row(i - 1)
 
     def segments(self, a_s: float, b_s: float, shift_s: float) -> list[Segment]:
         """Split [a, b] into pieces on which s ↦ U(s − shift) is constant.
@@ -112,14 +119,15 @@ class HeldInputHistory:
         out: list[Segment] = []
         if b_s - a_s <= BREAKPOINT_TOL_S:
             return out
+        times = self._times().tolist()
         r0, r1 = a_s - shift_s, b_s - shift_s
-        i = bisect_right(self._times, r0 + BREAKPOINT_TOL_S) - 1
-        start, u = a_s, (self._initial if i < 0 else self._values[i])
+        i = self._index(r0)
+        start, u = a_s, self._row(i)
         j = i + 1
-        while j < len(self._times) and self._times[j] < r1 - BREAKPOINT_TOL_S:
-            s = self._times[j] + shift_s
+        while j < len(times) and times[j] < r1 - BREAKPOINT_TOL_S:
+            s = times[j] + shift_s
             out.append(Segment(start, s, u))
-            start, u = s, self._values[j]
+            start, u = s, self._row(j)
             j += 1
         out.append(Segment(start, b_s, u))
         return out
@@ -138,16 +146,16 @@ class HeldInputHistory:
         nq = len(self._initial)
         if b_s - a_s <= BREAKPOINT_TOL_S:
             return np.empty((0, nq)), np.empty(0), np.empty(0, dtype=np.int64)
-        times = self._t_buf[self._lo : self._lo + len(self._times)]
+        times = self._times()
         r0, r1 = a_s - shift_s, b_s - shift_s
-        i = int(np.searchsorted(times, r0 + BREAKPOINT_TOL_S, side="right")) - 1
+        i = self._index(r0)
         j = max(i + 1, int(np.searchsorted(times, r1 - BREAKPOINT_TOL_S, side="left")))
         m = j - i  # the segments: the one from a, and one per command switching inside
         edges = np.empty(m + 1)
         edges[0], edges[m] = a_s, b_s
         np.add(times[i + 1 : j], shift_s, out=edges[1:m])
         us = np.empty((m, nq))
-        us[0] = self._initial if i < 0 else self._v_buf[self._lo + i]
+        us[0] = self._row(i)
         us[1:] = self._v_buf[self._lo + i + 1 : self._lo + j]
         lengths = edges[1:] - edges[:-1]
         ns = np.maximum(np.ceil(lengths / max_step_s - 1e-9), 1.0).astype(np.int64)
