@@ -634,6 +634,8 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
     state_s = heard_s  # when the last state was taken
     link_s = heard_s  # when the link was last known to be there
     last_tick_s: float | None = None  # the operator clock at the last tick
+    status_key = node.keys.plant_status
+    forwarded_key = node.keys.state if link is not None else None  # refused with direct states
     while not node.done:
         wait = cfg.state_timeout_s - (clock.now_s() - heard_s)
         link_up = link is None or link.alive
@@ -654,11 +656,11 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
             heard_s = clock.now_s()
             taken = False
         while sample is not None:
-            if sample.key == node.keys.plant_status:
+            if sample.key == status_key:
                 node.on_status(sample.payload)
-            elif link is not None and sample.key == node.keys.state:
+            elif sample.key == forwarded_key:
                 raise TeleopError(
-                    f"the link forwards the states (on {node.keys.state}): its state path is in "
+                    f"the link forwards the states (on {forwarded_key}): its state path is in "
                     "use; start it with --states direct too, or this operator without it"
                 )
             else:
