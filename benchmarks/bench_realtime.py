@@ -127,6 +127,14 @@ def report(rate: float, m: dict) -> None:
           f"{op['compute_time_max_ms']:.2f} ms; deadlines missed {misses} "
           f"({misses / max(ticks, 1):.2%}); states skipped {op['skipped_states']}; D̂ frozen "
           f"on {op.get('overload_ticks', 0)} overloaded ticks")  # fmt: skip
+    print(
+        f"the control thread's own CPU time per tick p50 {op['cpu_time_p50_ms']:.2f} ms, p99 "
+        f"{op['cpu_time_p99_ms']:.2f} ms; of the missed deadlines "
+        f"{op['deadline_misses_off_cpu']} were off the CPU (their own CPU time within the "
+        f"period), {op['deadline_misses_preempted']} of those preempted by another thread; "
+        "steal (the host running something else) "
+        + ", ".join(f"CPU {n} {v:.2%}" for n, v in (m.get("steal_share") or {}).items())
+    )
     shares = m.get("cpu_share", {})
     print("CPU while the operator ran, share of one core: "
           + ", ".join(f"{p} {shares.get(p, float('nan')):.1%}" for p in PROCESSES))  # fmt: skip

@@ -12,6 +12,7 @@ which a re-arm leaves; (g) a jittery state path in realtime leaves D̂ on the lo
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -123,6 +124,12 @@ def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     assert m["rms_error_last3s_rad"] <= 0.02
     assert not m["diverged"]
     assert m["plant"]["invalid"] == 0 and m["plant"]["stale"] == 0
+    # each missed deadline is told on or off the CPU; each CPU's steal is measured (Linux)
+    op = m["operator"]
+    assert 0 <= op["deadline_misses_off_cpu"] <= op["deadline_misses"]
+    assert 0 < op["cpu_time_p50_ms"] <= op["compute_time_p50_ms"] * 1.05
+    assert set(m["steal_share"]) == {str(n) for n in range(os.cpu_count())}
+    assert all(0 <= v < 1 for v in m["steal_share"].values())
     rrd = run_dir / "recording.rrd"
     paths = set(entity_paths(rrd))
     for entity in ("/joints/right_s0/q", "/joints/right_s0/q_ref", "/delay/estimate",

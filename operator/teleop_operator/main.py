@@ -13,7 +13,7 @@ import sys
 
 import zenoh
 
-from teleop.clock import ClockMode, WallClock
+from teleop.clock import ClockMode, WallClock, thread_usage
 from teleop.errors import ConfigError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
@@ -115,7 +115,9 @@ def run_command(args: argparse.Namespace) -> int:
             keys.controller_telemetry: LOSSY,
         }
         transport = ZenohTransport(session, clock, qos)
-        node = OperatorNode(arm, trajectory, loop_config, keys, transport, clock)
+        meter = None if lockstep else thread_usage  # the control thread's, per tick
+        node = OperatorNode(arm, trajectory, loop_config, keys, transport, clock,
+                            thread_meter=meter)  # fmt: skip
         state_key = keys.state_lockstep if lockstep else keys.operator_states(config.states)
         subscribed = [state_key, keys.plant_status]
         direct = config.states is StateRoute.DIRECT  # then the link's token tells it is there

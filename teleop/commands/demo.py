@@ -156,6 +156,9 @@ def main(args: argparse.Namespace) -> int:
         plant=reports["plant"],
         run_wall_s=reports["run_wall_s"],
         cpu_share={r: s / reports["run_wall_s"] for r, s in reports["cpu_s"].items()},
+        steal_share=None
+        if reports["steal_s"] is None
+        else {str(n): s / reports["run_wall_s"] for n, s in reports["steal_s"].items()},
         link={k: v for k, v in link.items() if k != "channels"}
         | {"channels": _without_truth(link.get("channels", {}))},
     )
@@ -168,7 +171,7 @@ def main(args: argparse.Namespace) -> int:
     print(summary_line(settings.name, metrics))
     p50, p99 = op.get("compute_time_p50_ms") or 0.0, op.get("compute_time_p99_ms") or 0.0
     print(f"operator ticks {op.get('ticks')}, compute p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
-          f"deadline misses {op.get('deadline_misses')}")  # fmt: skip
+          f"deadline misses {misses_text(op)}{steal_text(metrics)}")  # fmt: skip
     print(f"recording: {run_dir / 'recording.rrd'}  (open with: rerun {run_dir / 'recording.rrd'})")
     if why is not None:
         raise TeleopError(f"{settings.name}: {why}")
@@ -181,6 +184,25 @@ def main(args: argparse.Namespace) -> int:
         print(f"teleop demo: {settings.name} diverged ({reason})", file=sys.stderr)
         return EXIT_DIVERGED
     return 0
+
+
+def misses_text(op: dict) -> str:
+    """The operator's missed deadlines, with how many of them it spent off its CPU and how
+    many of those the scheduler gave its CPU to another thread."""
+    misses, off = op.get("deadline_misses"), op.get("deadline_misses_off_cpu")
+    if not misses or off is None:
+        return f"{misses}"
+    return f"{misses} ({off} off the CPU, {op.get('deadline_misses_preempted')} of them preempted)"
+
+
+def steal_text(metrics: dict) -> str:
+    """``; the host took X % of CPU N`` for the control loop's CPU (or every CPU, with the
+    loop placed by the system) where a hypervisor took any of it while the operator ran."""
+    shares, cpu = metrics.get("steal_share") or {}, metrics.get("control_cpu")
+    shown = {n: v for n, v in shares.items() if cpu is None or n == str(cpu)}
+    if not any(v > 0 for v in shown.values()):
+        return ""
+    return "; the host took " + ", ".join(f"{v:.1%} of CPU {n}" for n, v in shown.items())
 
 
 def _without_truth(channels: dict) -> dict:

@@ -19,7 +19,7 @@ from pathlib import Path
 from teleop.clock import ClockMode
 from teleop.demo.plan import ROLES, VIEWER_NICENESS, DemoSettings, endpoints, plan
 from teleop.errors import TeleopError
-from teleop.supervisor import Supervisor
+from teleop.supervisor import Supervisor, steal_times_s
 
 #: Longest wait for each process's liveliness token at start, in [s].
 STARTUP_TIMEOUT_S = 30.0
@@ -76,6 +76,7 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
                                 f"the {role} did not come up within {startup_timeout_s:g} s"
                             ) from None
         cpu0 = {r: c.sample_cpu() for r, c in sup.children.items()}  # plant, link, viewer
+        steal0 = steal_times_s()
         operator = sup.start("operator", specs[-1].args)
         t_run = time.monotonic()
         realtime = settings.clock is ClockMode.REALTIME
@@ -93,6 +94,7 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
                 child.sample_cpu()
             time.sleep(POLL_S)
         run_wall_s = time.monotonic() - t_run
+        steal1 = steal_times_s()
         if operator.popen.returncode != 0:
             raise TeleopError(
                 f"the operator failed (exit {operator.popen.returncode}): {operator.log_tail()}"
@@ -109,6 +111,10 @@ def run(settings: DemoSettings, startup_timeout_s: float = STARTUP_TIMEOUT_S) ->
         # last POLL_S missed; the operator's own start-up included), and that wall time, in [s]
         "cpu_s": {r: c.cpu_s - cpu0.get(r, 0.0) for r, c in sup.children.items()},
         "run_wall_s": run_wall_s,
+        # each CPU's steal time meanwhile (a hypervisor running something else), in [s]
+        "steal_s": None
+        if steal0 is None or steal1 is None
+        else {n: steal1[n] - steal0[n] for n in steal1 if n in steal0},
         "plant": _read_json(run_dir / "plant_report.json"),
         "link": _read_json(run_dir / "link_report.json"),
         "operator": _read_json(run_dir / "operator_stats.json"),

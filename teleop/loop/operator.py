@@ -85,7 +85,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.clock import TIME_TOL_S, Clock, ClockMode
+from teleop.clock import TIME_TOL_S, Clock, ClockMode, ThreadUsage
 from teleop.control.controller import (
     MAX_MEASUREMENT_LAG_S,
     ControllerConfig,
@@ -202,6 +202,14 @@ class OperatorStats:
     ``link_wait_states``: realtime with the states direct from the plant, states taken while
     the link's liveliness token was away and not ticked on (no command would have reached the
     plant); ``link_losses``: how many times it went away.
+    ``deadline_misses``: ticks whose compute time (wall) exceeded the period. With the control
+    thread's usage measured (``OperatorNode(thread_meter=...)``, realtime), ``cpu_times_s``
+    holds its CPU time in each tick, ``deadline_misses_off_cpu`` counts the misses whose CPU
+    time stayed within the period (the thread was off its CPU for the rest, not computing),
+    and ``deadline_misses_preempted`` those of them in which the scheduler gave its CPU to
+    another thread. An off-CPU miss with no such switch lost its time outside this system's
+    scheduler: the hypervisor ran something else on the virtual CPU (its steal time), or,
+    where the kernel accounts interrupts apart, interrupts took it.
     """
 
     ticks: int = 0
@@ -209,6 +217,8 @@ class OperatorStats:
     skipped_states: int = 0
     out_of_order_states: int = 0
     deadline_misses: int = 0
+    deadline_misses_off_cpu: int = 0
+    deadline_misses_preempted: int = 0
     hold_ticks: int = 0
     overload_ticks: int = 0
     coast_ticks: int = 0
@@ -218,11 +228,13 @@ class OperatorStats:
     reentry_times_s: list[float] = field(default_factory=list)
     least_age_resets_s: list[float] = field(default_factory=list)
     compute_times_s: list[float] = field(default_factory=list)
+    cpu_times_s: list[float] = field(default_factory=list)  # with a thread_meter only
     state_ages_s: list[float] = field(default_factory=list)  # realtime: wall age at each tick
 
     def summary(self) -> dict[str, object]:
         """The counters and the compute-time figures (ms), as plain JSON values."""
         cpu = summary(self.compute_times_s, scale=1e3)
+        own = summary(self.cpu_times_s, scale=1e3)
         age = summary(self.state_ages_s, scale=1e3)
         return {
             "ticks": self.ticks,
@@ -230,6 +242,8 @@ class OperatorStats:
             "skipped_states": self.skipped_states,
             "out_of_order_states": self.out_of_order_states,
             "deadline_misses": self.deadline_misses,
+            "deadline_misses_off_cpu": self.deadline_misses_off_cpu if own["n"] else None,
+            "deadline_misses_preempted": self.deadline_misses_preempted if own["n"] else None,
             "hold_ticks": self.hold_ticks,
             "overload_ticks": self.overload_ticks,
             "coast_ticks": self.coast_ticks,
@@ -242,6 +256,8 @@ class OperatorStats:
             "compute_time_p50_ms": cpu["median"],
             "compute_time_p99_ms": cpu["p99"],
             "compute_time_max_ms": cpu["max"],
+            "cpu_time_p50_ms": own["median"],
+            "cpu_time_p99_ms": own["p99"],
             "state_age_p50_ms": age["median"],
             "state_age_p99_ms": age["p99"],
         }
@@ -270,6 +286,9 @@ class OperatorNode:
         transport: Where commands and telemetry go.
         clock: Realtime: the operator's time. Both: the ``wall_s`` stamps.
         stopwatch: Measures compute time, in [s] (``time.perf_counter``).
+        thread_meter: The calling thread's usage so far (:data:`teleop.clock.thread_usage`),
+            to tell a tick that computed past its deadline from one that was off its CPU
+            (:class:`OperatorStats`); None: not measured.
     """
 
     def __init__(
@@ -281,6 +300,7 @@ class OperatorNode:
         transport: Transport,
         clock: Clock,
         stopwatch: Callable[[], float] = time.perf_counter,
+        thread_meter: Callable[[], ThreadUsage] | None = None,
     ) -> None:
         self.arm = arm
         self.trajectory = trajectory
@@ -289,6 +309,7 @@ class OperatorNode:
         self.transport = transport
         self.clock = clock
         self.stopwatch = stopwatch
+        self.thread_meter = thread_meter
         self.stats = OperatorStats()
         self.recorder = TraceRecorder()
         self.controller: Controller | None = None
@@ -434,12 +455,17 @@ class OperatorNode:
             self._hold_seen = False
             self._least_age_s = np.inf
         x = np.concatenate((state.q, state.qd))
-        c0 = self.stopwatch()
+        meter = self.thread_meter
+        c0, u0 = self.stopwatch(), meter() if meter is not None else None
         out, ref_t = self._compute(t_s, x, adapt, state)
         cpu = self.stopwatch() - c0
+        own = None
+        if meter is not None and u0 is not None:
+            u1 = meter()
+            own = ThreadUsage(u1.cpu_s - u0.cpu_s, u1.preemptions - u0.preemptions)
         self._last_tick_s = t_s
         check_output(out, cfg.label)
-        sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t)
+        sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t, own)
         self.controller.commit(sent_at, out.tau_sent)
 
     def _measurement_instant(self, t_s: float, state: JointState) -> tuple[float, float]:
@@ -460,9 +486,11 @@ class OperatorNode:
         return (t_s if lag <= TIME_TOL_S else t_s - lag), fresher_by
 
     def _send(self, t_s: float, state: JointState, out: ControlOutput, cpu: float,
-              sent_at_s: Callable[[], float] | float, ref_t_s: float) -> float:  # fmt: skip
+              sent_at_s: Callable[[], float] | float, ref_t_s: float,
+              own: ThreadUsage | None) -> float:  # fmt: skip
         """Publish the tick's command and telemetry, record its row (q_R at ``ref_t_s``, the
-        instant the controller took the state as measured at); returns the send time."""
+        instant the controller took the state as measured at) and its compute time ``cpu``
+        (and ``own``, the thread's usage in it, if measured); returns the send time."""
         sent_at = sent_at_s() if callable(sent_at_s) else sent_at_s
         wall_s = self.clock.wall_s()
         seq = self._seq
@@ -472,8 +500,14 @@ class OperatorNode:
                                  state_seq=state.seq)),
         )  # fmt: skip
         stats = self.stats
-        if cpu > self.config.controller.period_s:
+        period = self.config.controller.period_s
+        if cpu > period:
             stats.deadline_misses += 1
+            if own is not None and own.cpu_s <= period:
+                stats.deadline_misses_off_cpu += 1
+                stats.deadline_misses_preempted += own.preemptions > 0
+        if own is not None:
+            stats.cpu_times_s.append(own.cpu_s)
         q_ref = self.reference.derivative(ref_t_s, 0)
         tau_cmd = np.nan_to_num(out.tau_cmd, nan=0.0, posinf=0.0, neginf=0.0)
         self._telemetry(t_s, wall_s, out.delay_estimate_s, out.prediction_error, cpu, q_ref,
