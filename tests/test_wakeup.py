@@ -53,15 +53,27 @@ def test_a_device_that_cannot_be_opened_is_one_line(tmp_path):
     assert "\n" not in str(err.value) and "wake-up latency" in str(err.value)
 
 
-def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime():
-    assert wakeup_limit("auto", REALTIME, None) == 0
-    assert wakeup_limit("auto", REALTIME, "not writable") is None  # auto: quietly not
-    assert wakeup_limit("off", REALTIME, None) is None
-    assert wakeup_limit("40", REALTIME, "not writable") == 40  # asked: tried (and may fail)
+@pytest.mark.parametrize("isolated", [False, True])
+def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime(isolated):
+    at_100_hz = {"isolated": isolated, "period_s": 0.01}
+    assert wakeup_limit("auto", REALTIME, None, **at_100_hz) == 0
+    assert wakeup_limit("auto", REALTIME, "not writable", **at_100_hz) is None  # quietly not
+    assert wakeup_limit("off", REALTIME, None, **at_100_hz) is None
+    assert wakeup_limit("40", REALTIME, "not writable", **at_100_hz) == 40  # asked: tried
     for setting in ("auto", "off", "40"):
-        assert wakeup_limit(setting, LOCKSTEP, None) is None
+        assert wakeup_limit(setting, LOCKSTEP, None, **at_100_hz) is None
     with pytest.raises(ConfigError):  # checked whatever the clock
-        wakeup_limit("soon", LOCKSTEP, None)
+        wakeup_limit("soon", LOCKSTEP, None, **at_100_hz)
+
+
+def test_auto_does_not_ask_for_an_isolated_loop_at_a_period_shorter_than_10_ms():
+    """An isolated loop's CPU never idles; polling the others costs it hypervisor steal, which
+    a tick's slack covers at 100 Hz and not at 200 Hz (WAKEUP_MIN_PERIOD_S)."""
+    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.005) is None
+    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=1 / 100.0) == 0
+    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.02) == 0
+    assert wakeup_limit("auto", REALTIME, None, isolated=False, period_s=0.005) == 0
+    assert wakeup_limit("0", REALTIME, None, isolated=True, period_s=0.005) == 0  # asked: held
 
 
 def test_a_process_holds_its_request_while_it_runs():

@@ -96,12 +96,18 @@ def main(args: argparse.Namespace) -> int:
         print(f"demo: {line}", file=sys.stderr)
     split = None if cpus is None else isolation(cpus)
     why_not = unavailable()
-    limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not)
+    period_s = s.controller.period_s
+    limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not, split is not None, period_s)
     if limit_us is not None:
         limit_wakeup(limit_us)  # held by this process until it ends: the whole run
         print(f"demo: idle CPUs wake within {limit_us} µs while it runs (Linux PM QoS; "
               "--cpu-latency off to leave them to the system)", file=sys.stderr)  # fmt: skip
     elif clock is ClockMode.REALTIME and opts.cpu_latency == plan.AUTO:
+        if why_not is None:  # declined: an isolated loop at a short period (plan's text)
+            why_not = (
+                f"at {1 / period_s:g} Hz the isolated control loop would lose more "
+                "to the hypervisor than polling CPUs save (--cpu-latency 0 asks)"
+            )
         print(f"demo: the CPUs' wake-up latency is left to the system: {why_not}",
               file=sys.stderr)  # fmt: skip
     settings = plan.DemoSettings(

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-from teleop.clock import ClockMode
+from teleop.clock import TIME_TOL_S, ClockMode
 from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
@@ -114,13 +114,28 @@ AUTO = "auto"
 OFF = "off"
 
 
-def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None) -> int | None:
+WAKEUP_MIN_PERIOD_S = 0.01
+"""With the control loop isolated, ``--cpu-latency auto`` asks for the limit only at command
+periods of at least this [s] (100 Hz and slower). An isolated loop busy-waits, so its CPU never
+idles and the limit can only make the other CPUs poll when idle, which makes the other
+processes' wake-ups cheaper; but on a virtual machine a polling CPU looks busy to the host,
+which then takes more time from every virtual CPU, the control loop's included (its steal time
+was 10 times higher in alternated 200-Hz demos; docs/performance.md). A tick loses the time
+taken: at 200 Hz its 3 ms of slack do not cover it, at 100 Hz its 8 ms do."""
+
+
+def wakeup_limit(
+    setting: str, clock: ClockMode, why_not: str | None, isolated: bool, period_s: float
+) -> int | None:
     """The wake-up latency limit a demo holds [µs] (:mod:`teleop.transport.wakeup`), or None.
 
     Args:
         setting: ``--cpu-latency``: auto, off or a number of µs.
         clock: A lockstep demo never asks.
         why_not: Why this process cannot ask (``wakeup.unavailable()``); auto then does not.
+        isolated: Whether the control loop has a CPU of its own (``--isolate``).
+        period_s: The command period [s]; with ``isolated``, auto asks only at
+            :data:`WAKEUP_MIN_PERIOD_S` or longer.
 
     Raises:
         ConfigError: ``setting`` is none of those.
@@ -129,7 +144,8 @@ def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None) -> int | N
     if setting == OFF or clock is not ClockMode.REALTIME:
         return None
     if setting == AUTO:
-        return None if why_not is not None else 0
+        short = isolated and period_s < WAKEUP_MIN_PERIOD_S - TIME_TOL_S
+        return None if why_not is not None or short else 0
     return asked
 
 
@@ -250,7 +266,8 @@ class DemoOptions:
         metavar="auto|off|US",
         help="realtime: while the demo runs, ask Linux that idle CPUs wake within US µs (0: "
         "never halt: the polling idle loop), through /dev/cpu_dma_latency; auto asks for 0 "
-        "where this process may write it (root), off never asks (docs/performance.md)",
+        "where this process may write it (root), but not for an isolated control loop faster "
+        "than 100 Hz; off never asks (docs/performance.md)",
     )
     states: States = flag(
         States.AUTO,
