@@ -36,13 +36,16 @@ from teleop.errors import TeleopError
 
 SOURCE = Path(__file__).with_name("rk4_kernel.cpp")
 VERSION = 3  # teleop_rk4_version() of the source; a library that says otherwise is refused
-FLAGS = ("-O2", "-std=c++17", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG",
+FLAGS = ("-O3", "-std=c++17", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG",
          "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
          "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
          "-DBOOST_FUSION_INVOKE_MAX_ARITY=12")  # fmt: skip
-"""-ffp-contract=off: no fused multiply-add, as NumPy's separate multiply and add. The defines
-are those Pinocchio's CMake package gives its users; the template-instantiation one makes
-``aba`` the instance compiled in Pinocchio's library rather than one compiled here."""
+"""-ffp-contract=off: no fused multiply-add, as NumPy's separate multiply and add; no flag that
+lets the compiler reorder or approximate floating-point operations. The defines are those
+Pinocchio's CMake package gives its users (the template-instantiation one takes the library's
+instances for its default joint collection; the kernel's revolute-Z model instantiates its own
+from the same templates, rk4_kernel.cpp). -O3: the revolute-Z instances' loops optimized, the
+same operations in the same order."""
 
 MODES = ("auto", "numpy", "required")
 
