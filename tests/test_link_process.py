@@ -29,11 +29,14 @@ from teleop.clock import ClockMode, SimClock, WallClock
 from teleop.link import LinkModel
 from teleop.loop.link import (
     COMMAND,
+    IDLE_WAIT_S,
     STATE,
     TELEMETRY_BATCH,
+    TELEMETRY_RIDE_S,
     ControlRejectedError,
     LinkLoopConfig,
     LinkNode,
+    loop_wait_s,
     run_realtime,
 )
 from teleop.messages import (
@@ -277,6 +280,26 @@ def test_telemetry_records_go_out_in_batches_by_count_and_by_age():
     got = records([encode(first), encode(second)])
     assert [t.msg_seq for t in got] == list(range(n))
     assert [t.seq for t in got] == list(range(n))  # the records' own count, unbroken
+
+
+def test_the_realtime_loop_wakes_for_a_telemetry_batch_only_when_no_release_comes_soon_after():
+    """loop_wait_s: until the release's spin starts; a batch due at most TELEMETRY_RIDE_S before
+    that goes out then (no wake-up of its own), one due earlier wakes the loop; IDLE_WAIT_S at
+    the most; past due: do not wait."""
+    now, spin = 10.0, 1e-4
+    release = now + 0.010  # the loop wakes for it at now + 0.0099
+    assert loop_wait_s(now, release, spin, math.inf) == pytest.approx(0.0099)
+    assert loop_wait_s(now, None, spin, math.inf) == IDLE_WAIT_S
+    assert loop_wait_s(now, None, spin, now + 0.003) == pytest.approx(0.003)
+    later = now + 0.040  # the loop wakes for it at now + 0.0399
+    riding = later - spin - TELEMETRY_RIDE_S + 1e-6  # due just within the ride: waits on
+    assert loop_wait_s(now, later, spin, riding) == pytest.approx(0.0399)
+    alone = later - spin - TELEMETRY_RIDE_S - 1e-3  # due earlier: wakes for the batch alone
+    assert loop_wait_s(now, later, spin, alone) == pytest.approx(alone - now)
+    assert loop_wait_s(now, now + 0.5, spin, math.inf) == IDLE_WAIT_S  # a release far off
+    assert loop_wait_s(now, release, spin, now - 0.001) == pytest.approx(0.0099)  # rides too
+    assert loop_wait_s(now, later, spin, now - 0.03) < 0  # overdue, no release near: at once
+    assert loop_wait_s(now, now - 0.001, spin, math.inf) < 0  # a release overdue: at once
 
 
 def test_arrivals_after_stop_are_not_taken_and_a_failure_reaches_the_loop():

@@ -97,8 +97,13 @@ IDLE_WAIT_S = 0.05
 TELEMETRY_BATCH = 32
 """Records that make the link publish its telemetry batch at once."""
 TELEMETRY_MAX_AGE_S = 0.05
-"""Longest a record waits for its batch [s] on the link's clock (``now_s``; in-process lockstep:
-simulated time)."""
+"""How long a record waits for its batch [s] on the link's clock (``now_s``; in-process lockstep:
+simulated time); in realtime up to :data:`TELEMETRY_RIDE_S` more (:func:`loop_wait_s`)."""
+TELEMETRY_RIDE_S = 0.02
+"""Realtime: a batch due no more than this [s] before the loop wakes for a release goes out
+then, rather than waking the loop on its own: at 50 Hz and faster a release always comes within
+it, so the loop wakes for the releases only (a wake-up costs more than the batch's put here:
+docs/performance.md)."""
 
 
 @dataclass(frozen=True)
@@ -660,6 +665,22 @@ def wait_until(clock: Clock, t_s: float, pause: Callable[[], None] = _sleep0) ->
             pause()
 
 
+def loop_wait_s(now_s: float, release_s: float | None, spin_s: float, flush_s: float) -> float:
+    """How long the realtime loop waits [s], at ``now_s``, with the next release at
+    ``release_s`` (None: none queued) polled for over its last ``spin_s``, and the telemetry
+    batch due at ``flush_s`` (inf: nothing held): until the release's spin starts, or the
+    batch's due time if that comes more than :data:`TELEMETRY_RIDE_S` earlier, and never more
+    than :data:`IDLE_WAIT_S` (control requests are served after each wait). May be <= 0: do
+    not wait."""
+    wait = min(IDLE_WAIT_S, flush_s - now_s)
+    if release_s is None:
+        return wait
+    wake = release_s - spin_s - now_s
+    if wake <= flush_s - now_s + TELEMETRY_RIDE_S:  # the batch rides on the release's wake-up
+        return min(IDLE_WAIT_S, wake)
+    return min(wait, wake)
+
+
 def run_realtime(node: LinkNode, queries: Queries) -> None:
     """Publish the delayed releases on time and answer control requests, until interrupted
     (or :meth:`LinkNode.stop`).
@@ -681,9 +702,7 @@ def run_realtime(node: LinkNode, queries: Queries) -> None:
             nxt = node.next_release_s()
             flush_s = node.telemetry_due_s()
         now = clock.now_s()
-        wait_s = min(IDLE_WAIT_S, flush_s - now)
-        if nxt is not None:
-            wait_s = min(wait_s, nxt - now - spin.s)
+        wait_s = loop_wait_s(now, nxt, spin.s, flush_s)
         if wait_s > 0 and not node.wake.wait(wait_s):  # timed out: how late did it wake?
             spin.observe(clock.now_s() - (now + wait_s))
         if node.failure is not None:
@@ -724,6 +743,7 @@ __all__ = [
     "LinkNode",
     "SpinMargin",
     "check_state_route",
+    "loop_wait_s",
     "one_line",
     "run_lockstep",
     "run_realtime",
