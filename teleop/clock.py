@@ -112,12 +112,13 @@ class ThreadUsage(NamedTuple):
     preemptions: int
 
 
+_RUSAGE_THREAD: int | None = getattr(resource, "RUSAGE_THREAD", None)  # Linux only
+
+
 def _thread_usage() -> ThreadUsage:
-    return ThreadUsage(time.thread_time(), resource.getrusage(RUSAGE_THREAD).ru_nivcsw)
+    return ThreadUsage(time.thread_time(), resource.getrusage(_RUSAGE_THREAD).ru_nivcsw)
 
 
-RUSAGE_THREAD: int | None = getattr(resource, "RUSAGE_THREAD", None)
-
-thread_usage: Callable[[], ThreadUsage] | None = None if RUSAGE_THREAD is None else _thread_usage
+thread_usage: Callable[[], ThreadUsage] | None = None if _RUSAGE_THREAD is None else _thread_usage
 """The calling thread's :class:`ThreadUsage` (Linux's ``getrusage(RUSAGE_THREAD)`` with
 ``time.thread_time``); None where the system does not count a thread's switches."""

@@ -55,7 +55,7 @@ def test_a_device_that_cannot_be_opened_is_one_line(tmp_path):
 
 @pytest.mark.parametrize("isolated", [False, True])
 def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime(isolated):
-    at_100_hz = {"isolated": isolated, "period_s": 0.01}
+    at_100_hz = {"isolated": isolated, "period_s": 0.01, "virtual": True}
     assert wakeup_limit("auto", REALTIME, None, **at_100_hz) == 0
     assert wakeup_limit("auto", REALTIME, "not writable", **at_100_hz) is None  # quietly not
     assert wakeup_limit("off", REALTIME, None, **at_100_hz) is None
@@ -66,14 +66,25 @@ def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime(isolated):
         wakeup_limit("soon", LOCKSTEP, None, **at_100_hz)
 
 
-def test_auto_does_not_ask_for_an_isolated_loop_at_a_period_shorter_than_10_ms():
-    """An isolated loop's CPU never idles; polling the others costs it hypervisor steal, which
-    a tick's slack covers at 100 Hz and not at 200 Hz (WAKEUP_MIN_PERIOD_S)."""
-    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.005) is None
-    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=1 / 100.0) == 0
-    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.02) == 0
-    assert wakeup_limit("auto", REALTIME, None, isolated=False, period_s=0.005) == 0
-    assert wakeup_limit("0", REALTIME, None, isolated=True, period_s=0.005) == 0  # asked: held
+def test_auto_does_not_ask_on_a_vm_for_an_isolated_loop_at_a_period_shorter_than_10_ms():
+    """An isolated loop's CPU never idles; on a virtual machine polling the others costs it
+    hypervisor steal, which a tick's slack covers at 100 Hz and not at 200 Hz
+    (WAKEUP_MIN_PERIOD_S). Without a hypervisor there is no steal: auto asks at any rate."""
+    vm = {"isolated": True, "virtual": True}
+    assert wakeup_limit("auto", REALTIME, None, period_s=0.005, **vm) is None
+    assert wakeup_limit("auto", REALTIME, None, period_s=1 / 100.0, **vm) == 0
+    assert wakeup_limit("auto", REALTIME, None, period_s=0.02, **vm) == 0
+    assert wakeup_limit("0", REALTIME, None, period_s=0.005, **vm) == 0  # asked: held
+    assert wakeup_limit("auto", REALTIME, None, isolated=False, period_s=0.005, virtual=True) == 0
+    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.005, virtual=False) == 0
+
+
+def test_a_hypervisor_is_told_by_the_cpu_flag():
+    flags = "processor\t: 0\nflags\t\t: fpu vme sse2 hypervisor lahf_lm\n"
+    assert wakeup.on_hypervisor(flags)
+    assert not wakeup.on_hypervisor(flags.replace(" hypervisor", ""))
+    assert not wakeup.on_hypervisor("model name\t: hypervisor-themed CPU\n")  # not the flags
+    assert isinstance(wakeup.on_hypervisor(), bool)  # this machine's, read without error
 
 
 def test_a_process_holds_its_request_while_it_runs():

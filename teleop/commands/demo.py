@@ -68,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
         priority_unavailable,
     )
     from teleop.transport.signals import install_termination_handlers
-    from teleop.transport.wakeup import limit_wakeup, unavailable
+    from teleop.transport.wakeup import limit_wakeup, on_hypervisor, unavailable
 
     install_termination_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
     scenarios = scenarios_from_args(args)
@@ -97,7 +97,8 @@ def main(args: argparse.Namespace) -> int:
     split = None if cpus is None else isolation(cpus)
     why_not = unavailable()
     period_s = s.controller.period_s
-    limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not, split is not None, period_s)
+    limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not, split is not None, period_s,
+                                 on_hypervisor())  # fmt: skip
     if limit_us is not None:
         limit_wakeup(limit_us)  # held by this process until it ends: the whole run
         print(f"demo: idle CPUs wake within {limit_us} µs while it runs (Linux PM QoS; "
@@ -105,8 +106,8 @@ def main(args: argparse.Namespace) -> int:
     elif clock is ClockMode.REALTIME and opts.cpu_latency == plan.AUTO:
         if why_not is None:  # declined: an isolated loop at a short period (plan's text)
             why_not = (
-                f"at {1 / period_s:g} Hz the isolated control loop would lose more "
-                "to the hypervisor than polling CPUs save (--cpu-latency 0 asks)"
+                f"at {1 / period_s:g} Hz on a virtual machine the isolated control loop "
+                "would lose more to the hypervisor than polling CPUs save (--cpu-latency 0 asks)"
             )
         print(f"demo: the CPUs' wake-up latency is left to the system: {why_not}",
               file=sys.stderr)  # fmt: skip

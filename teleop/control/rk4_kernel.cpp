@@ -8,7 +8,7 @@
 // Pinocchio's own `aba` (the LOCAL convention, as pin.aba's default), so both loops give the
 // same result bit for bit (tests/test_kernel.py checks it).
 //
-// The model is Pinocchio's for a chain of revolute-Z joints only (JointCollectionRZ below:
+// The model is Pinocchio's for a chain of revolute-Z joints only (JointCollectionRZTpl below:
 // Pinocchio's own joint and algorithm templates, instantiated here for that one joint type
 // instead of its library's for every type), so the compiler sees each joint's operations
 // whole. The same operations in the same order: the same numbers, 15-19 % sooner with -O3 (a

@@ -115,18 +115,17 @@ OFF = "off"
 
 
 WAKEUP_MIN_PERIOD_S = 0.01
-"""With the control loop isolated, ``--cpu-latency auto`` asks for the limit only at command
-periods of at least this [s] (100 Hz and slower). An isolated loop busy-waits, so its CPU never
-idles and the limit can only make the other CPUs poll when idle, which makes the other
-processes' wake-ups cheaper; but on a virtual machine a polling CPU looks busy to the host,
-which then takes more time from every virtual CPU, the control loop's included (its steal time
-was 10 times higher in alternated 200-Hz demos; docs/performance.md). A tick loses the time
-taken: at 200 Hz its 3 ms of slack do not cover it, at 100 Hz its 8 ms do."""
+"""On a virtual machine with the control loop isolated, ``--cpu-latency auto`` asks for the limit
+only at command periods of at least this [s] (100 Hz and slower). An isolated loop busy-waits,
+so its CPU never idles and the limit can only make the other CPUs poll when idle, which makes
+the other processes' wake-ups cheaper; but a polling virtual CPU looks busy to the host, which
+then takes more time from every virtual CPU, the control loop's included (its steal time was 10
+times higher in alternated 200-Hz demos; docs/performance.md). A tick loses the time taken: at
+200 Hz its 3 ms of slack do not cover it, at 100 Hz its 8 ms do."""
 
 
-def wakeup_limit(
-    setting: str, clock: ClockMode, why_not: str | None, isolated: bool, period_s: float
-) -> int | None:
+def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None, isolated: bool,
+                 period_s: float, virtual: bool) -> int | None:  # fmt: skip
     """The wake-up latency limit a demo holds [µs] (:mod:`teleop.transport.wakeup`), or None.
 
     Args:
@@ -134,8 +133,9 @@ def wakeup_limit(
         clock: A lockstep demo never asks.
         why_not: Why this process cannot ask (``wakeup.unavailable()``); auto then does not.
         isolated: Whether the control loop has a CPU of its own (``--isolate``).
-        period_s: The command period [s]; with ``isolated``, auto asks only at
+        period_s: The command period [s]; with ``isolated`` and ``virtual``, auto asks only at
             :data:`WAKEUP_MIN_PERIOD_S` or longer.
+        virtual: Whether the system runs on a hypervisor (``wakeup.on_hypervisor()``).
 
     Raises:
         ConfigError: ``setting`` is none of those.
@@ -144,7 +144,7 @@ def wakeup_limit(
     if setting == OFF or clock is not ClockMode.REALTIME:
         return None
     if setting == AUTO:
-        short = isolated and period_s < WAKEUP_MIN_PERIOD_S - TIME_TOL_S
+        short = virtual and isolated and period_s < WAKEUP_MIN_PERIOD_S - TIME_TOL_S
         return None if why_not is not None or short else 0
     return asked
 
@@ -266,8 +266,8 @@ class DemoOptions:
         metavar="auto|off|US",
         help="realtime: while the demo runs, ask Linux that idle CPUs wake within US µs (0: "
         "never halt: the polling idle loop), through /dev/cpu_dma_latency; auto asks for 0 "
-        "where this process may write it (root), but not for an isolated control loop faster "
-        "than 100 Hz; off never asks (docs/performance.md)",
+        "where this process may write it (root), but on a virtual machine not for an isolated "
+        "control loop faster than 100 Hz; off never asks (docs/performance.md)",
     )
     states: States = flag(
         States.AUTO,
