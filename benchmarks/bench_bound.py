@@ -10,8 +10,9 @@ Figures: the aba cost; a 0.9-s prediction ÷ its bound; a controller tick ÷ its
 paper-under run's ticks); a 1-kHz plant step ÷ its bound; ``paper-under`` in process: its
 real-time factor and its wall time ÷ the bound of every Pinocchio call in the run; the exact
 gradient's tick ÷ the identity's; then the realtime demo at 100 and 200 Hz, as
-``bench_realtime.py`` prints it (ticks, deadlines, CPU per process, the added delay and its
-parts), unless ``--no-realtime``.
+``bench_realtime.py`` prints it (ticks, deadlines and how many of them the control thread spent
+off its CPU, each CPU's steal time, CPU per process, the added delay and its parts), unless
+``--no-realtime``.
 
 Usage: ``.venv/bin/python benchmarks/bench_bound.py [--repeat N] [--no-realtime]
 [--isolate auto|on|off] [--priority auto|on|off] [--cpu-latency auto|off|US]

@@ -12,6 +12,8 @@ the demo):
 
 * ticks run of those the scenario has, tick compute time p50 / p99 / max, missed deadlines, the
   ticks on which D̂ froze because the loop was not keeping its period;
+* the control thread's own CPU time per tick, how many of the missed deadlines it spent off its
+  CPU (and of those, preempted by another thread), and each CPU's steal time over the run;
 * the CPU each process used while the operator ran, as a share of one core;
 * the loop's added delay: D̂ at the end − the link's realized mean delay, and the parts
   measured: the plant's send delay (a state's sampled instant → its put: the physics left to
