@@ -13,7 +13,8 @@ the demo):
 * ticks run of those the scenario has, tick compute time p50 / p99 / max, missed deadlines, the
   ticks on which D̂ froze because the loop was not keeping its period;
 * the control thread's own CPU time per tick, how many of the missed deadlines it spent off its
-  CPU (and of those, preempted by another thread), and each CPU's steal time over the run;
+  CPU (and of those, switched out: preempted or blocked), and each CPU's steal time over the
+  run;
 * the CPU each process used while the operator ran, as a share of one core;
 * the loop's added delay: D̂ at the end − the link's realized mean delay, and the parts
   measured: the plant's send delay (a state's sampled instant → its put: the physics left to
@@ -133,7 +134,8 @@ def report(rate: float, m: dict) -> None:
         f"the control thread's own CPU time per tick p50 {op['cpu_time_p50_ms']:.2f} ms, p99 "
         f"{op['cpu_time_p99_ms']:.2f} ms; of the missed deadlines "
         f"{op['deadline_misses_off_cpu']} were off the CPU (their own CPU time within the "
-        f"period), {op['deadline_misses_preempted']} of those preempted by another thread; "
+        f"period), {op['deadline_misses_switched']} of those switched out (preempted or "
+        "blocked); "
         "steal (the host running something else) "
         + ", ".join(f"CPU {n} {v:.2%}" for n, v in (m.get("steal_share") or {}).items())
     )

@@ -10,10 +10,8 @@ message and a run is deterministic to the bit.
 from __future__ import annotations
 
 import enum
-import resource
 import time
-from collections.abc import Callable
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
 DEFAULT_RATE_HZ = 100.0
 """The command rate of the paper's experiments, in [Hz]: the controller's, the plant's state rate
@@ -101,24 +99,3 @@ class SimClock:
     def advance_to(self, t_s: float) -> None:
         """Set the time (never backwards), in [s]."""
         self.sleep_until(t_s)
-
-
-class ThreadUsage(NamedTuple):
-    """What the calling thread has used so far: its CPU time [s] and the times the scheduler
-    took its CPU for another thread while it could have run on (involuntary context
-    switches)."""
-
-    cpu_s: float
-    preemptions: int
-
-
-_RUSAGE_THREAD: int | None = getattr(resource, "RUSAGE_THREAD", None)  # Linux only
-
-
-def _thread_usage() -> ThreadUsage:
-    return ThreadUsage(time.thread_time(), resource.getrusage(_RUSAGE_THREAD).ru_nivcsw)
-
-
-thread_usage: Callable[[], ThreadUsage] | None = None if _RUSAGE_THREAD is None else _thread_usage
-"""The calling thread's :class:`ThreadUsage` (Linux's ``getrusage(RUSAGE_THREAD)`` with
-``time.thread_time``); None where the system does not count a thread's switches."""

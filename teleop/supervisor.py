@@ -136,27 +136,3 @@ class Supervisor:
         for fh in self._logs:
             fh.close()
         self._logs.clear()
-
-
-def steal_times_s(stat: str | None = None) -> dict[int, float] | None:
-    """Each CPU's steal time so far, in [s]: the time a hypervisor ran something else while
-    the CPU (a virtual one) had work (the 8th figure of its ``cpuN`` line in ``/proc/stat``).
-
-    Args:
-        stat: The text of ``/proc/stat``; None: read it.
-
-    Returns:
-        CPU number -> seconds; None where there is no such file or its lines lack the figure
-        (not Linux, or a kernel before 2.6.11).
-    """
-    try:
-        text = Path("/proc/stat").read_text() if stat is None else stat
-        tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
-        steal = {}
-        for line in text.splitlines():
-            name, *figures = line.split()
-            if name.startswith("cpu") and name[3:].isdigit():
-                steal[int(name[3:])] = int(figures[7]) * tick_s
-    except (OSError, ValueError, IndexError):
-        return None
-    return steal or None

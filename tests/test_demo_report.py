@@ -4,11 +4,13 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
 from teleop.commands.demo import misses_text, steal_text
-from teleop.supervisor import steal_times_s
+from teleop.host import steal_times_s
+from teleop.transport.placement import parse_cpus
 
 STAT = """cpu  4554957 212319 494724 2697131 51982 0 27061 40413 0 0
 cpu0 3323883 253517 402608 4008139 5434 0 22794 20249 0 0
@@ -35,16 +37,20 @@ def test_a_stat_without_steal_figures_gives_none(text):
     assert steal_times_s(text) is None
 
 
+def online_cpus() -> frozenset[int]:
+    return parse_cpus(Path("/sys/devices/system/cpu/online").read_text().strip())
+
+
 def test_this_machine_reports_every_online_cpu_and_steal_only_grows():
     first = steal_times_s()
-    assert first is not None and set(first) == set(range(os.cpu_count()))
+    assert first is not None and set(first) == online_cpus()
     second = steal_times_s()
     assert all(second[n] >= first[n] >= 0 for n in first)
 
 
 def test_the_summary_line_tells_misses_off_the_cpu_and_the_control_cpu_steal():
-    op = {"deadline_misses": 8, "deadline_misses_off_cpu": 5, "deadline_misses_preempted": 1}
-    assert misses_text(op) == "8 (5 off the CPU, 1 of them preempted)"
+    op = {"deadline_misses": 8, "deadline_misses_off_cpu": 5, "deadline_misses_switched": 1}
+    assert misses_text(op) == "8 (5 off the CPU, 1 of them switched out)"
     assert misses_text({"deadline_misses": 0, "deadline_misses_off_cpu": 0}) == "0"
     assert misses_text({"deadline_misses": 3, "deadline_misses_off_cpu": None}) == "3"  # lockstep
     shares = {"0": 0.01, "1": 0.002}

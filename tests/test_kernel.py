@@ -45,6 +45,29 @@ def test_the_kernel_is_built_wherever_it_can_be():
 
 
 @needs_kernel
+def test_a_kernel_whose_numbers_differ_is_not_used(arm, monkeypatch, capsys):
+    """A workspace runs a few steps both ways as it is made; a kernel one ulp off is dropped
+    with one line on stderr (once per process), and TELEOP_KERNEL=required refuses it."""
+    run = kernel.Rk4Kernel.run
+
+    def off_by_an_ulp(self, plan):
+        run(self, plan)
+        self._rows[0, 0] = np.nextafter(self._rows[0, 0], np.inf)
+
+    monkeypatch.setattr(kernel.Rk4Kernel, "run", off_by_an_ulp)
+    monkeypatch.setattr(kernel, "_told", [])
+    assert Rk4Workspace(arm).kernel is None and Rk4Workspace(arm).kernel is None
+    err = capsys.readouterr().err
+    assert err.count("gives other numbers than Pinocchio's own aba") == 1 and err.count("\n") == 1
+    monkeypatch.setenv("TELEOP_KERNEL", "required")
+    with pytest.raises(kernel.KernelError, match="TELEOP_KERNEL=required"):
+        Rk4Workspace(arm)
+    monkeypatch.undo()
+    ws = Rk4Workspace(arm)
+    assert ws.kernel is not None and not ws.rows.any()  # the check leaves the rows zeroed
+
+
+@needs_kernel
 def test_the_kernel_is_the_numpy_loop_bit_for_bit(arm):
     rng = np.random.default_rng(3)
     compiled, numpy_loop = Rk4Workspace(arm), Rk4Workspace(arm)

@@ -12,10 +12,10 @@ which a re-arm leaves; (g) a jittery state path in realtime leaves D̂ on the lo
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +27,7 @@ from teleop.messages import (
     Keys,
 )
 from teleop.trace import RunTrace
+from teleop.transport.placement import parse_cpus
 from teleop.transport.zenoh_io import ZenohConfig, open_session
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -128,7 +129,8 @@ def test_b_realtime_demo_converges_tracks_and_records(tmp_path):
     op = m["operator"]
     assert 0 <= op["deadline_misses_off_cpu"] <= op["deadline_misses"]
     assert 0 < op["cpu_time_p50_ms"] <= op["compute_time_p50_ms"] * 1.05
-    assert set(m["steal_share"]) == {str(n) for n in range(os.cpu_count())}
+    online = Path("/sys/devices/system/cpu/online").read_text().strip()
+    assert set(m["steal_share"]) == {str(n) for n in parse_cpus(online)}
     assert all(0 <= v < 1 for v in m["steal_share"].values())
     rrd = run_dir / "recording.rrd"
     paths = set(entity_paths(rrd))

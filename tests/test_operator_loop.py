@@ -14,9 +14,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from teleop.clock import ClockMode, SimClock, ThreadUsage, thread_usage
+from teleop.clock import ClockMode, SimClock
 from teleop.control.controller import DelayAdaptiveController
 from teleop.experiment.reference import run_duration_s
+from teleop.host import ThreadUsage, thread_usage
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode
 from teleop.messages import (
     ControllerTelemetry,
@@ -410,47 +411,50 @@ def two_reads_per_tick(values: list) -> Callable[[], object]:
 
 def test_a_missed_deadline_is_told_off_the_cpu_when_the_thread_did_not_compute_that_long(arm):
     """With the thread's usage measured, a tick over its 10-ms period counts as a miss either
-    way; as off the CPU only if its own CPU time stayed within the period, and as preempted too
-    if the scheduler switched it out meanwhile. Every tick's CPU time is kept. Without the
+    way; as off the CPU only if its own CPU time did not exceed the period, and as switched out
+    too if it was preempted or blocked meanwhile. Every tick's CPU time is kept. Without the
     meter the split is not reported (None), the misses still are."""
     config = OperatorLoopConfig(duration_s=3.0, clock=ClockMode.REALTIME)
-    walls = [0.001, 0.020, 0.020, 0.020, 0.010, 0.0105]  # [s]: the last at, just over a period
-    owns = [0.001, 0.019, 0.002, 0.003, 0.010, 0.0100]
-    switches = [0, 2, 0, 1, 0, 0]  # involuntary context switches in each tick
+    walls = [0.001, 0.020, 0.020, 0.020, 0.020, 0.010, 0.0105]  # [s]: the last two at, just over
+    owns = [0.001, 0.019, 0.002, 0.003, 0.004, 0.010, 0.0100]  # a period
+    preempted = [0, 2, 0, 1, 0, 0, 0]  # involuntary context switches in each tick
+    blocked = [3, 0, 0, 0, 2, 0, 0]  # voluntary ones
     measured, plain = Bench(arm, pick_and_place(), config), Bench(arm, pick_and_place(), config)
     wall_reads = [(0.0, w) for w in walls]  # from 0 each time: the spans exactly as given
     measured.node.stopwatch = two_reads_per_tick(wall_reads)
     measured.node.thread_meter = two_reads_per_tick(
-        [(ThreadUsage(0.0, 7 * i), ThreadUsage(c, 7 * i + n))
-         for i, (c, n) in enumerate(zip(owns, switches, strict=True))]
+        [(ThreadUsage(0.0, 7 * i, 5 * i), ThreadUsage(c, 7 * i + p, 5 * i + b))
+         for i, (c, p, b) in enumerate(zip(owns, preempted, blocked, strict=True))]
     )  # fmt: skip
     plain.node.stopwatch = two_reads_per_tick(wall_reads)
     for k in range(len(walls)):
         for bench in (measured, plain):
             feed(bench, k, (joint_state(k, wobble(k)),), ClockMode.REALTIME)
     stats = measured.node.stats
-    assert stats.deadline_misses == 4  # 20, 20, 20 and 10.5 ms
-    assert stats.deadline_misses_off_cpu == 3  # all but the one that computed 19 ms
-    assert stats.deadline_misses_preempted == 1  # the 3-ms one: the 19-ms one is on the CPU
+    assert stats.deadline_misses == 5  # 20, 20, 20, 20 and 10.5 ms
+    assert stats.deadline_misses_off_cpu == 4  # all but the one that computed 19 ms
+    assert stats.deadline_misses_switched == 2  # preempted (3 ms), blocked (4 ms); not 19 ms
     assert stats.cpu_times_s == pytest.approx(owns)
     report = measured.node.report()
-    assert report["deadline_misses_off_cpu"] == 3 and report["deadline_misses_preempted"] == 1
-    assert report["cpu_time_p50_ms"] == pytest.approx(6.5)
-    assert plain.node.stats.deadline_misses == 4 and plain.node.stats.cpu_times_s == []
+    assert report["deadline_misses_off_cpu"] == 4 and report["deadline_misses_switched"] == 2
+    assert report["cpu_time_p50_ms"] == pytest.approx(4.0)
+    assert plain.node.stats.deadline_misses == 5 and plain.node.stats.cpu_times_s == []
     assert plain.node.report()["deadline_misses_off_cpu"] is None
-    assert plain.node.report()["deadline_misses_preempted"] is None
+    assert plain.node.report()["deadline_misses_switched"] is None
     assert plain.node.report()["cpu_time_p50_ms"] is None
 
 
 def test_the_thread_meter_reads_this_thread():
-    """teleop.clock.thread_usage: CPU time grows with work done here, not with sleep."""
+    """teleop.host.thread_usage: CPU time grows with work done here, not with a sleep, which is
+    a voluntary switch."""
     assert thread_usage is not None  # Linux
     a = thread_usage()
     time.sleep(0.05)
     b = thread_usage()
     sum(i * i for i in range(1_000_000))
     c = thread_usage()
-    assert b.cpu_s - a.cpu_s < 0.02 < c.cpu_s - b.cpu_s
+    assert b.since(a).cpu_s < 0.02 < c.since(b).cpu_s
+    assert b.since(a).waits >= 1  # the sleep blocked
     assert 0 <= a.preemptions <= b.preemptions <= c.preemptions
 
 

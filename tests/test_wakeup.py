@@ -17,6 +17,7 @@ from procs import Procs, link_with
 from teleop.clock import ClockMode
 from teleop.demo.plan import wakeup_limit
 from teleop.errors import ConfigError, TeleopError
+from teleop.host import on_hypervisor
 from teleop.transport import wakeup
 
 REALTIME, LOCKSTEP = ClockMode.REALTIME, ClockMode.LOCKSTEP
@@ -56,35 +57,42 @@ def test_a_device_that_cannot_be_opened_is_one_line(tmp_path):
 @pytest.mark.parametrize("isolated", [False, True])
 def test_the_demo_asks_for_zero_where_it_may_and_only_in_realtime(isolated):
     at_100_hz = {"isolated": isolated, "period_s": 0.01, "virtual": True}
-    assert wakeup_limit("auto", REALTIME, None, **at_100_hz) == 0
-    assert wakeup_limit("auto", REALTIME, "not writable", **at_100_hz) is None  # quietly not
-    assert wakeup_limit("off", REALTIME, None, **at_100_hz) is None
-    assert wakeup_limit("40", REALTIME, "not writable", **at_100_hz) == 40  # asked: tried
+    assert wakeup_limit("auto", REALTIME, None, **at_100_hz) == (0, None)
+    assert wakeup_limit("auto", REALTIME, "not writable", **at_100_hz) == (None, "not writable")
+    assert wakeup_limit("off", REALTIME, None, **at_100_hz) == (None, None)
+    assert wakeup_limit("40", REALTIME, "not writable", **at_100_hz) == (40, None)  # tried
     for setting in ("auto", "off", "40"):
-        assert wakeup_limit(setting, LOCKSTEP, None, **at_100_hz) is None
+        assert wakeup_limit(setting, LOCKSTEP, None, **at_100_hz) == (None, None)
     with pytest.raises(ConfigError):  # checked whatever the clock
         wakeup_limit("soon", LOCKSTEP, None, **at_100_hz)
 
 
 def test_auto_does_not_ask_on_a_vm_for_an_isolated_loop_at_a_period_shorter_than_10_ms():
     """An isolated loop's CPU never idles; on a virtual machine polling the others costs it
-    hypervisor steal, which a tick's slack covers at 100 Hz and not at 200 Hz
-    (WAKEUP_MIN_PERIOD_S). Without a hypervisor there is no steal: auto asks at any rate."""
+    hypervisor steal, which a tick's slack does not cover at 200 Hz (WAKEUP_MIN_PERIOD_S); auto
+    says why. Without a hypervisor there is no steal: auto asks at any rate."""
     vm = {"isolated": True, "virtual": True}
-    assert wakeup_limit("auto", REALTIME, None, period_s=0.005, **vm) is None
-    assert wakeup_limit("auto", REALTIME, None, period_s=1 / 100.0, **vm) == 0
-    assert wakeup_limit("auto", REALTIME, None, period_s=0.02, **vm) == 0
-    assert wakeup_limit("0", REALTIME, None, period_s=0.005, **vm) == 0  # asked: held
-    assert wakeup_limit("auto", REALTIME, None, isolated=False, period_s=0.005, virtual=True) == 0
-    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.005, virtual=False) == 0
+    limit, why = wakeup_limit("auto", REALTIME, None, period_s=0.005, **vm)
+    assert limit is None and "at 200 Hz on a virtual machine" in why and "\n" not in why
+    assert wakeup_limit("auto", REALTIME, None, period_s=1 / 100.0, **vm) == (0, None)
+    assert wakeup_limit("auto", REALTIME, None, period_s=0.02, **vm) == (0, None)
+    assert wakeup_limit("0", REALTIME, None, period_s=0.005, **vm) == (0, None)  # asked: held
+    assert wakeup_limit("auto", REALTIME, None, isolated=False, period_s=0.005, virtual=True) == (
+        0,
+        None,
+    )
+    assert wakeup_limit("auto", REALTIME, None, isolated=True, period_s=0.005, virtual=False) == (
+        0,
+        None,
+    )
 
 
-def test_a_hypervisor_is_told_by_the_cpu_flag():
+def test_a_hypervisor_is_told_by_the_x86_cpu_flag():
     flags = "processor\t: 0\nflags\t\t: fpu vme sse2 hypervisor lahf_lm\n"
-    assert wakeup.on_hypervisor(flags)
-    assert not wakeup.on_hypervisor(flags.replace(" hypervisor", ""))
-    assert not wakeup.on_hypervisor("model name\t: hypervisor-themed CPU\n")  # not the flags
-    assert isinstance(wakeup.on_hypervisor(), bool)  # this machine's, read without error
+    assert on_hypervisor(flags)
+    assert not on_hypervisor(flags.replace(" hypervisor", ""))
+    assert not on_hypervisor("model name\t: hypervisor-themed CPU\n")  # not the flags
+    assert not on_hypervisor("Features\t: fp asimd\n")  # an ARM CPU says nothing of it
 
 
 def test_a_process_holds_its_request_while_it_runs():

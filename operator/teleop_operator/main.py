@@ -13,9 +13,10 @@ import sys
 
 import zenoh
 
-from teleop.clock import ClockMode, WallClock, thread_usage
+from teleop.clock import ClockMode, WallClock
 from teleop.errors import ConfigError
 from teleop.experiment.flags import add_scenario_flags, scenarios_from_args
+from teleop.host import thread_usage
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode, run_lockstep, run_realtime
 from teleop.messages import Keys, StateRoute
 from teleop.settings.flags import add_flags, given, with_values

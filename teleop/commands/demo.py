@@ -58,6 +58,7 @@ def main(args: argparse.Namespace) -> int:
     from teleop.experiment.metrics import scenario_metrics
     from teleop.experiment.reference import reference_for, run_duration_s
     from teleop.experiment.waypoints import check_feasible
+    from teleop.host import on_hypervisor
     from teleop.loop.plant import check_physics_rate
     from teleop.loop.recorder import join_truth, truth_from_report
     from teleop.robot import load_arm
@@ -68,7 +69,7 @@ def main(args: argparse.Namespace) -> int:
         priority_unavailable,
     )
     from teleop.transport.signals import install_termination_handlers
-    from teleop.transport.wakeup import limit_wakeup, on_hypervisor, unavailable
+    from teleop.transport.wakeup import limit_wakeup, unavailable
 
     install_termination_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
     scenarios = scenarios_from_args(args)
@@ -96,20 +97,16 @@ def main(args: argparse.Namespace) -> int:
         print(f"demo: {line}", file=sys.stderr)
     split = None if cpus is None else isolation(cpus)
     why_not = unavailable()
-    period_s = s.controller.period_s
-    limit_us = plan.wakeup_limit(opts.cpu_latency, clock, why_not, split is not None, period_s,
-                                 on_hypervisor())  # fmt: skip
+    limit_us, declined = plan.wakeup_limit(opts.cpu_latency, clock, why_not,
+                                           isolated=split is not None,
+                                           period_s=s.controller.period_s,
+                                           virtual=on_hypervisor())  # fmt: skip
     if limit_us is not None:
         limit_wakeup(limit_us)  # held by this process until it ends: the whole run
         print(f"demo: idle CPUs wake within {limit_us} µs while it runs (Linux PM QoS; "
               "--cpu-latency off to leave them to the system)", file=sys.stderr)  # fmt: skip
-    elif clock is ClockMode.REALTIME and opts.cpu_latency == plan.AUTO:
-        if why_not is None:  # declined: an isolated loop at a short period (plan's text)
-            why_not = (
-                f"at {1 / period_s:g} Hz on a virtual machine the isolated control loop "
-                "would lose more to the hypervisor than polling CPUs save (--cpu-latency 0 asks)"
-            )
-        print(f"demo: the CPUs' wake-up latency is left to the system: {why_not}",
+    elif declined is not None:
+        print(f"demo: the CPUs' wake-up latency is left to the system: {declined}",
               file=sys.stderr)  # fmt: skip
     settings = plan.DemoSettings(
         name=opts.name or f"{args.preset or 'custom'}-{clock.value}",
@@ -194,12 +191,14 @@ def main(args: argparse.Namespace) -> int:
 
 
 def misses_text(op: dict) -> str:
-    """The operator's missed deadlines, with how many of them it spent off its CPU and how
-    many of those the scheduler gave its CPU to another thread."""
+    """The operator's missed deadlines, with how many of them it spent off its CPU and in how
+    many of those it was switched out (preempted or blocked)."""
     misses, off = op.get("deadline_misses"), op.get("deadline_misses_off_cpu")
     if not misses or off is None:
         return f"{misses}"
-    return f"{misses} ({off} off the CPU, {op.get('deadline_misses_preempted')} of them preempted)"
+    return (
+        f"{misses} ({off} off the CPU, {op.get('deadline_misses_switched')} of them switched out)"
+    )
 
 
 def steal_text(metrics: dict) -> str:

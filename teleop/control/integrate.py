@@ -8,7 +8,9 @@ allocating: the four stages live in one preallocated (4, 21) array whose row i i
 last 14 the stage slope K_i = f0(Y_i) = [q̇_i, q̈_i], both as views, and every vector operation
 writes into a buffer. When the compiled kernel is built (:mod:`teleop.control.kernel`), the
 workspace's steps run there instead, on the same array, with the same operations in the same
-order and Pinocchio's same ``aba``: the result is again the same bit for bit.
+order and Pinocchio's own ``aba`` (compiled in the kernel for the arm's revolute-Z joints): the
+result is again the same bit for bit, which each workspace checks as it is made (a kernel that
+disagrees is not used).
 """
 
 from __future__ import annotations
@@ -92,6 +94,25 @@ class Rk4Workspace:
             if lib is None
             else kernel.Rk4Kernel(lib, arm.model, self.damping, b, self.lower, self.upper)
         )
+        if self.kernel is not None and not self._kernel_agrees():
+            self.kernel = None
+            kernel.disagrees()  # says so once (or raises: TELEOP_KERNEL=required)
+
+    def _kernel_agrees(self) -> bool:
+        """Whether a few RK4 steps in the kernel give NumPy's numbers bit for bit, stages
+        included (the kernel compiles Pinocchio's dynamics itself; this installation's
+        compiler and Pinocchio build decide whether they match). Leaves the rows zeroed."""
+        rng = np.random.default_rng(0)
+        x0 = np.concatenate(((self.lower + self.upper) / 2, rng.uniform(-1, 1, NQ)))
+        plan = [(rng.uniform(-20, 20, NQ), 0.005, 2), (rng.uniform(-20, 20, NQ), 0.01, 1)]
+        results = []
+        for run in (self.run_numpy, self.kernel.run):  # type: ignore[union-attr]
+            self.rows[:] = 0.0
+            self.x[:] = x0
+            run(plan)
+            results.append(self.rows.copy())
+        self.rows[:] = 0.0
+        return bool(np.array_equal(results[0], results[1]))
 
     def load(self, x: np.ndarray) -> None:
         """Set the state to ``x`` = [q, q̇] (14,)."""

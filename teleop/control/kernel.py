@@ -1,9 +1,13 @@
 """The compiled RK4 stage loop (``rk4_kernel.cpp``): how it is built, found and loaded.
 
 :class:`teleop.control.integrate.Rk4Workspace` runs its RK4 steps either in NumPy or, when the
-library has been built, in this kernel: the same operations in the same order around the same
-Pinocchio ``aba`` (the library's own compiled instance), so both give the same result bit for bit
-(``tests/test_kernel.py``); the kernel only removes the ~1.5 µs of Python calls per stage.
+library has been built, in this kernel: the same operations in the same order around
+Pinocchio's own ``aba``, compiled in the kernel from Pinocchio's templates for the arm's one
+joint type (revolute-Z), so both give the same result bit for bit (``tests/test_kernel.py``).
+It removes the ~1.5 µs of Python calls per stage and the library's per-joint dispatch. That
+the numbers agree depends on this installation too (its compiler, and the Pinocchio build's
+Eigen and instruction set): each workspace checks a few steps both ways as it is made, and
+a kernel that disagrees is not used (:func:`disagrees`).
 
 Building needs a C++17 compiler (``$CXX``, else ``c++``) and the Eigen headers
 (``cmeel-eigen``, the ``kernel`` extra); Pinocchio's headers and library come with ``pin``. The
@@ -170,6 +174,25 @@ _PLAN_START = 256  # segments the plan holds before it grows (a 0.9-s prediction
 
 def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
+
+
+_told: list[bool] = []  # whether disagrees() has said so in this process
+
+
+def disagrees() -> None:
+    """A workspace found the kernel's numbers different from NumPy's: say so on stderr, once per
+    process, and let the NumPy loop run.
+
+    Raises:
+        KernelError: ``$TELEOP_KERNEL`` is ``required``.
+    """
+    line = (f"{library_path().name} gives other numbers than Pinocchio's own aba on this "
+            "installation")  # fmt: skip
+    if mode() == "required":
+        raise KernelError(f"TELEOP_KERNEL=required but {line}")
+    if not _told:
+        _told.append(True)
+        print(f"teleop: {line}; the NumPy loop runs (the same results, slower)", file=sys.stderr)
 
 
 class Rk4Kernel:

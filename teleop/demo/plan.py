@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-from teleop.clock import TIME_TOL_S, ClockMode
+from teleop.clock import ClockMode
 from teleop.errors import ConfigError, TeleopError
 from teleop.experiment.flags import link_set_words, scenario_argv
 from teleop.experiment.scenario import Scenario
@@ -120,13 +120,15 @@ only at command periods of at least this [s] (100 Hz and slower). An isolated lo
 so its CPU never idles and the limit can only make the other CPUs poll when idle, which makes
 the other processes' wake-ups cheaper; but a polling virtual CPU looks busy to the host, which
 then takes more time from every virtual CPU, the control loop's included (its steal time was 10
-times higher in alternated 200-Hz demos; docs/performance.md). A tick loses the time taken: at
-200 Hz its 3 ms of slack do not cover it, at 100 Hz its 8 ms do."""
+times higher in alternated 200-Hz demos; docs/performance.md). A tick loses the time taken, 3-8
+ms at once: at 200 Hz its 3 ms of slack do not cover it; at 100 Hz its 8 ms cover most of it,
+and the cheaper wake-ups are worth more there (a trade-off reasoned from the 200-Hz figures)."""
 
 
-def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None, isolated: bool,
-                 period_s: float, virtual: bool) -> int | None:  # fmt: skip
-    """The wake-up latency limit a demo holds [µs] (:mod:`teleop.transport.wakeup`), or None.
+def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None, *, isolated: bool,
+                 period_s: float, virtual: bool) -> tuple[int | None, str | None]:  # fmt: skip
+    """The wake-up latency limit a demo holds [µs] (:mod:`teleop.transport.wakeup`), or None;
+    and, where ``auto`` does not ask in realtime, why (for the demo's line), else None.
 
     Args:
         setting: ``--cpu-latency``: auto, off or a number of µs.
@@ -135,18 +137,23 @@ def wakeup_limit(setting: str, clock: ClockMode, why_not: str | None, isolated: 
         isolated: Whether the control loop has a CPU of its own (``--isolate``).
         period_s: The command period [s]; with ``isolated`` and ``virtual``, auto asks only at
             :data:`WAKEUP_MIN_PERIOD_S` or longer.
-        virtual: Whether the system runs on a hypervisor (``wakeup.on_hypervisor()``).
+        virtual: Whether the system runs on a hypervisor (:func:`teleop.host.on_hypervisor`).
 
     Raises:
         ConfigError: ``setting`` is none of those.
     """
     asked = None if setting in (AUTO, OFF) else parse_limit(setting)  # checked in any clock
     if setting == OFF or clock is not ClockMode.REALTIME:
-        return None
-    if setting == AUTO:
-        short = virtual and isolated and period_s < WAKEUP_MIN_PERIOD_S - TIME_TOL_S
-        return None if why_not is not None or short else 0
-    return asked
+        return None, None
+    if setting != AUTO:
+        return asked, None
+    if why_not is not None:
+        return None, why_not
+    if virtual and isolated and period_s < WAKEUP_MIN_PERIOD_S:
+        return None, (f"at {1 / period_s:g} Hz on a virtual machine the isolated control loop "
+                      "would lose more to the hypervisor than polling CPUs save "
+                      "(--cpu-latency 0 asks)")  # fmt: skip
+    return 0, None
 
 
 def isolated_cpus(

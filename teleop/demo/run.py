@@ -19,7 +19,8 @@ from pathlib import Path
 from teleop.clock import ClockMode
 from teleop.demo.plan import ROLES, VIEWER_NICENESS, DemoSettings, endpoints, plan
 from teleop.errors import TeleopError
-from teleop.supervisor import Supervisor, steal_times_s
+from teleop.host import steal_times_s
+from teleop.supervisor import Supervisor
 
 #: Longest wait for each process's liveliness token at start, in [s].
 STARTUP_TIMEOUT_S = 30.0

@@ -101,9 +101,9 @@ TELEMETRY_MAX_AGE_S = 0.05
 simulated time); in realtime up to :data:`TELEMETRY_RIDE_S` more (:func:`loop_wait_s`)."""
 TELEMETRY_RIDE_S = 0.02
 """Realtime: a batch due no more than this [s] before the loop wakes for a release goes out
-then, rather than waking the loop on its own: at 50 Hz and faster a release always comes within
-it, so the loop wakes for the releases only (a wake-up costs more than the batch's put here:
-docs/performance.md)."""
+then, rather than waking the loop on its own: with commands coming faster than 50 Hz a release
+comes within it, so the loop wakes for the releases only (a wake-up costs more than the batch's
+put here: docs/performance.md)."""
 
 
 @dataclass(frozen=True)
@@ -306,7 +306,8 @@ class LinkNode:
             self.flush_telemetry(force=True)
 
     def telemetry_due_s(self) -> float:
-        """When the records held must go out at the latest, on the clock [s] (inf: none held)."""
+        """When the records held are due to go out, on the clock [s] (inf: none held); in realtime
+        they may wait up to TELEMETRY_RIDE_S more for a release (:func:`loop_wait_s`)."""
         return self._records_since_s + TELEMETRY_MAX_AGE_S if self._records else math.inf
 
     def flush_telemetry(self, force: bool = False) -> None:

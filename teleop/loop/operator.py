@@ -85,7 +85,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.clock import TIME_TOL_S, Clock, ClockMode, ThreadUsage
+from teleop.clock import TIME_TOL_S, Clock, ClockMode
 from teleop.control.controller import (
     MAX_MEASUREMENT_LAG_S,
     ControllerConfig,
@@ -96,6 +96,7 @@ from teleop.control.controller import (
 from teleop.control.interface import Controller, ControlOutput, check_output
 from teleop.control.reentry import ReentryReference, reentry_reference
 from teleop.errors import ConfigError, DecodeError, TeleopError
+from teleop.host import ThreadUsage
 from teleop.loop.lockstep import serve_lockstep, tick_count
 from teleop.loop.recorder import TraceRecorder
 from teleop.messages import (
@@ -205,11 +206,12 @@ class OperatorStats:
     ``deadline_misses``: ticks whose compute time (wall) exceeded the period. With the control
     thread's usage measured (``OperatorNode(thread_meter=...)``, realtime), ``cpu_times_s``
     holds its CPU time in each tick, ``deadline_misses_off_cpu`` counts the misses whose CPU
-    time stayed within the period (the thread was off its CPU for the rest, not computing),
-    and ``deadline_misses_preempted`` those of them in which the scheduler gave its CPU to
-    another thread. An off-CPU miss with no such switch lost its time outside this system's
-    scheduler: the hypervisor ran something else on the virtual CPU (its steal time), or,
-    where the kernel accounts interrupts apart, interrupts took it.
+    time did not exceed the period (the thread was off its CPU for the rest, not computing),
+    and ``deadline_misses_switched`` those of them in which it was switched out: preempted by
+    another thread, or blocked (a lock, the GIL, a page). An off-CPU miss with neither lost its
+    time where this system's scheduler does not see it, consistent with a hypervisor running
+    something else on the virtual CPU (its steal time) or, where the kernel accounts
+    interrupts apart, with interrupts (:mod:`teleop.host`).
     """
 
     ticks: int = 0
@@ -218,7 +220,7 @@ class OperatorStats:
     out_of_order_states: int = 0
     deadline_misses: int = 0
     deadline_misses_off_cpu: int = 0
-    deadline_misses_preempted: int = 0
+    deadline_misses_switched: int = 0
     hold_ticks: int = 0
     overload_ticks: int = 0
     coast_ticks: int = 0
@@ -243,7 +245,7 @@ class OperatorStats:
             "out_of_order_states": self.out_of_order_states,
             "deadline_misses": self.deadline_misses,
             "deadline_misses_off_cpu": self.deadline_misses_off_cpu if own["n"] else None,
-            "deadline_misses_preempted": self.deadline_misses_preempted if own["n"] else None,
+            "deadline_misses_switched": self.deadline_misses_switched if own["n"] else None,
             "hold_ticks": self.hold_ticks,
             "overload_ticks": self.overload_ticks,
             "coast_ticks": self.coast_ticks,
@@ -286,7 +288,7 @@ class OperatorNode:
         transport: Where commands and telemetry go.
         clock: Realtime: the operator's time. Both: the ``wall_s`` stamps.
         stopwatch: Measures compute time, in [s] (``time.perf_counter``).
-        thread_meter: The calling thread's usage so far (:data:`teleop.clock.thread_usage`),
+        thread_meter: The calling thread's usage so far (:data:`teleop.host.thread_usage`),
             to tell a tick that computed past its deadline from one that was off its CPU
             (:class:`OperatorStats`); None: not measured.
     """
@@ -456,13 +458,11 @@ class OperatorNode:
             self._least_age_s = np.inf
         x = np.concatenate((state.q, state.qd))
         meter = self.thread_meter
-        c0, u0 = self.stopwatch(), meter() if meter is not None else None
+        u0 = meter() if meter is not None else None  # read outside the compute time, as u1
+        c0 = self.stopwatch()
         out, ref_t = self._compute(t_s, x, adapt, state)
         cpu = self.stopwatch() - c0
-        own = None
-        if meter is not None and u0 is not None:
-            u1 = meter()
-            own = ThreadUsage(u1.cpu_s - u0.cpu_s, u1.preemptions - u0.preemptions)
+        own = meter().since(u0) if meter is not None and u0 is not None else None
         self._last_tick_s = t_s
         check_output(out, cfg.label)
         sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t, own)
@@ -505,7 +505,7 @@ class OperatorNode:
             stats.deadline_misses += 1
             if own is not None and own.cpu_s <= period:
                 stats.deadline_misses_off_cpu += 1
-                stats.deadline_misses_preempted += own.preemptions > 0
+                stats.deadline_misses_switched += own.preemptions + own.waits > 0
         if own is not None:
             stats.cpu_times_s.append(own.cpu_s)
         q_ref = self.reference.derivative(ref_t_s, 0)

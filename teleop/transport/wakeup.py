@@ -22,7 +22,6 @@ from __future__ import annotations
 import ctypes
 import os
 import struct
-from pathlib import Path
 
 from teleop.errors import ConfigError, TeleopError
 
@@ -31,19 +30,6 @@ MAX_LIMIT_US = 2**31 - 1  # the request is one signed 32-bit integer
 PR_SET_TIMERSLACK = 29  # prctl option, linux/prctl.h
 
 _held: list[int] = []  # the open requests: the kernel keeps each while its file is open
-
-
-def on_hypervisor(cpuinfo: str | None = None) -> bool:
-    """Whether this system runs on a hypervisor: the ``hypervisor`` CPU flag of x86
-    ``/proc/cpuinfo`` (``cpuinfo``: its text; None: read it). False where it cannot tell."""
-    try:
-        text = Path("/proc/cpuinfo").read_text() if cpuinfo is None else cpuinfo
-    except OSError:
-        return False
-    return any(
-        line.startswith("flags") and "hypervisor" in line.split(":", 1)[-1].split()
-        for line in text.splitlines()
-    )
 
 
 def parse_limit(text: str, flag: str = "--cpu-latency") -> int:
@@ -123,7 +109,6 @@ __all__ = [
     "MAX_LIMIT_US",
     "held",
     "limit_wakeup",
-    "on_hypervisor",
     "parse_limit",
     "tighten_timer_slack",
     "unavailable",
