@@ -15,6 +15,9 @@ import numpy as np
 # Breakpoints closer than this are merged: it keeps float round-off in k/rate + D̂ from creating
 # zero-length integration steps without moving any breakpoint by a physically meaningful amount.
 BREAKPOINT_TOL_S = 1e-12
+# A held interval of k·max_step (to float rounding) takes k RK4 steps, not k + 1: n = max(1,
+# ⌈length / max_step − STEP_COUNT_SLACK⌉), here and in teleop.control.integrate.substeps.
+STEP_COUNT_SLACK = 1e-9
 _BUFFER_START = 256  # rows of the history's first array buffers
 
 
@@ -136,7 +139,7 @@ class HeldInputHistory:
         self, a_s: float, b_s: float, shift_s: float, max_step_s: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The RK4 plan of :meth:`segments` (``a_s``, ``b_s``, ``shift_s``), computed on arrays:
-        for each segment its input, and ``n`` = max(1, ⌈length / ``max_step_s`` − 1e-9⌉) equal
+        for each segment its input, and ``n`` = max(1, ⌈length / ``max_step_s`` − slack⌉) equal
         steps of ``h`` = length / n, without a Python step per segment.
 
         Returns:
@@ -158,5 +161,5 @@ class HeldInputHistory:
         us[0] = self._row(i)
         us[1:] = self._v_buf[self._lo + i + 1 : self._lo + j]
         lengths = edges[1:] - edges[:-1]
-        ns = np.maximum(np.ceil(lengths / max_step_s - 1e-9), 1.0).astype(np.int64)
+        ns = np.maximum(np.ceil(lengths / max_step_s - STEP_COUNT_SLACK), 1.0).astype(np.int64)
         return us, lengths / ns, ns

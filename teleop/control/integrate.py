@@ -23,7 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from teleop.control import kernel
-from teleop.control.history import HeldInputHistory
+from teleop.control.history import STEP_COUNT_SLACK, HeldInputHistory
 from teleop.robot.arm import NQ, ArmModel
 
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -50,7 +50,7 @@ def rk4_step(f: Dynamics, x: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
 
 def substeps(length_s: float, max_step_s: float) -> int:
     """How many equal RK4 steps cover ``length_s`` with none longer than ``max_step_s``."""
-    return max(1, ceil(length_s / max_step_s - 1e-9))
+    return max(1, ceil(length_s / max_step_s - STEP_COUNT_SLACK))
 
 
 class Rk4Workspace:
