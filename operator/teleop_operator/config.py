@@ -8,6 +8,8 @@ from pathlib import Path
 from teleop.clock import ClockMode
 from teleop.errors import ConfigError
 from teleop.experiment.scenario import Scenario
+from teleop.link import LinkConfig
+from teleop.loop.link import check_state_route
 from teleop.messages import DEFAULT_STATE_ROUTE, StateRoute
 from teleop.settings.flags import flag
 
@@ -70,7 +72,7 @@ class OperatorProcessConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "states", StateRoute(self.states))
-        if self.states is StateRoute.DIRECT and self.clock is ClockMode.LOCKSTEP:
-            raise ConfigError("--states", "direct", "is for the realtime clock")
+        # the operator impairs no state itself: only the clock rule applies
+        check_state_route(self.states, self.clock, LinkConfig(), "--state-link-set")
         if self.control_cpu is not None and self.clock is ClockMode.LOCKSTEP:
             raise ConfigError("--control-cpu", self.control_cpu, "is for the realtime clock")
