@@ -518,7 +518,7 @@ def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
     """The states stop for 100 ms: the loop ticks on the state held every 1.5 periods (a
     command each, D̂ not moving: no new measurement), then on each state again. When they stop
     for good it coasts for COAST_LIMIT_PERIODS only, then waits; with nothing at all for
-    ``state_timeout_s``, it stops with one line."""
+    ``state_timeout_s`` but the plant's statuses, it stops with one line."""
     from teleop.errors import TeleopError
     from teleop.loop.operator import COAST_LIMIT_PERIODS, COAST_PERIODS, run_realtime
 
@@ -548,7 +548,8 @@ def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
     statuses = [(0.3 + 0.05 * i, status, KEYS.plant_status) for i in range(8)]  # to 0.65 s
     with pytest.raises(TeleopError, match="no joint state received for 0.5 s"):
         run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals[:30] + statuses))
-    assert bench.clock.now_s() >= 0.65 + 0.5  # the statuses kept it waiting, not coasting
+    # from the last state (0.29 s): the statuses (to 0.65 s) do not hold the timeout off
+    assert bench.clock.now_s() == pytest.approx(0.29 + 0.5, abs=1e-6)
     limit = COAST_LIMIT_PERIODS / COAST_PERIODS  # coasts after the last state, at most
     assert limit - 1 <= bench.node.stats.coast_ticks <= limit + 1
 
@@ -605,6 +606,24 @@ def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm)
         run_realtime(bench.node, ScriptedInbox(bench.clock, forwarded),
                      ScriptedPresence(bench.clock, []))  # fmt: skip
     assert bench.node.stats.ticks == 10
+
+
+def test_no_state_through_the_link_says_whether_a_link_is_up(arm):
+    """States through the link and none comes: the one line tells a link that is up but
+    forwards none (a link started with --states direct, or no plant) from no link at all."""
+    from teleop.errors import TeleopError
+    from teleop.loop.operator import no_state_line, run_realtime
+
+    assert no_state_line(0.5, None) == "no joint state received for 0.5 s"
+    for away, said in (([], "the link is up but forwarded none"), ([(0.0, 9.0)], "no link is up")):
+        bench = realtime_bench(arm, 5.0)
+        bench.node.config = OperatorLoopConfig(duration_s=5.0, clock=ClockMode.REALTIME,
+                                               state_timeout_s=0.5)  # fmt: skip
+        with pytest.raises(TeleopError, match=said) as info:
+            run_realtime(bench.node, ScriptedInbox(bench.clock, []),
+                         via_link=ScriptedPresence(bench.clock, away))  # fmt: skip
+        assert str(info.value).startswith("no joint state received for 0.5 s: ")
+        assert "\n" not in str(info.value) and bench.node.stats.ticks == 0
 
 
 def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):

@@ -183,3 +183,26 @@ def test_an_operator_with_direct_states_beside_a_link_that_forwards_them_stops_i
         procs.stop(plant)
     assert len(errors) == 1 and "the link forwards the states" in errors[0], errors
     assert "Traceback" not in operator.log_text()
+
+
+@pytest.mark.integration
+def test_an_operator_expecting_forwarded_states_beside_a_link_that_forwards_none_says_so():
+    """The reverse mismatch: the link was started with ``--states direct``, the operator with
+    its default (the states through the link). No state comes; at its state timeout the
+    operator stops in one line that says the link is up but forwarded none, exit 2."""
+    from ports import free_block
+    from procs import Procs
+    from testbed import TRIO_PORTS, start_trio
+
+    port = free_block(TRIO_PORTS)
+    with Procs() as procs:
+        plant, link, operator = start_trio(procs, port, 0.2, ["--state-timeout", "2"],
+                                           link_args=["--states", "direct"])  # fmt: skip
+        assert operator.popen.wait(timeout=60) == 2, operator.log_text()
+        errors = [line for line in operator.log_text().splitlines()
+                  if line.startswith("teleop operator: error")]  # fmt: skip
+        procs.stop(link)
+        procs.stop(plant)
+    assert len(errors) == 1, errors
+    assert "no joint state received for 2 s: the link is up but forwarded none" in errors[0]
+    assert "Traceback" not in operator.log_text()

@@ -59,13 +59,14 @@ class Watcher:
 
 
 def start_trio(procs: Procs, port: int, delay: float, operator_args: list[str],
-               plant_args: list[str] = ()):  # fmt: skip
+               plant_args: list[str] = (), link_args: list[str] = ()):  # fmt: skip
     """Plant, link and operator in a full mesh; each also connects to the watcher (port + 9)."""
     watcher = ("--connect", ep(port + 9))
     plant = procs.start("plant", "--listen", ep(port), "--max-gap", "0.2", *plant_args,
                         *watcher, name="plant")  # fmt: skip
     link = procs.start("link", "--listen", ep(port + 1), "--connect", ep(port),
-                       "--set", f"delay_s={delay}", *watcher, name="link")  # fmt: skip
+                       "--set", f"delay_s={delay}", *link_args, *watcher,
+                       name="link")  # fmt: skip
     operator = procs.start("operator", *operator_args, "--listen", ep(port + 2), "--connect",
                            ep(port), "--connect", ep(port + 1), *watcher,
                            name="operator")  # fmt: skip

@@ -122,7 +122,8 @@ def run_command(args: argparse.Namespace) -> int:
         state_key = keys.state_lockstep if lockstep else keys.operator_states(config.states)
         subscribed = [state_key, keys.plant_status]
         direct = config.states is StateRoute.DIRECT  # then the link's token tells it is there
-        link = transport.watch(keys.link_alive) if direct else None
+        token = None if lockstep else transport.watch(keys.link_alive)
+        link, via_link = (token, None) if direct else (None, token)  # (run_realtime)
         if direct:  # and a link that forwards the states too is refused (run_realtime)
             subscribed.append(keys.state)
         if config.control_cpu is None:
@@ -137,7 +138,11 @@ def run_command(args: argparse.Namespace) -> int:
         transport.announce(keys.operator_alive)
         try:
             stopped, error = run_to_stop(
-                lambda: run_lockstep(node, inbox) if lockstep else run_realtime(node, inbox, link)
+                lambda: (
+                    run_lockstep(node, inbox)
+                    if lockstep
+                    else run_realtime(node, inbox, link, via_link=via_link)
+                )
             )
         except Exception as exc:  # not ours (a network error, a bug): write what we have, fail
             stopped, error = f"error: {type(exc).__name__}: {zenoh_error_line(str(exc))}", exc

@@ -642,7 +642,27 @@ def _compute_keywords(cls: type) -> frozenset[str]:
     return frozenset(takes)
 
 
-def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None) -> None:
+def no_state_line(timeout_s: float, via_link: Presence | None) -> str:
+    """Why the loop stops when no state came for ``timeout_s`` [s], in one line; with the
+    states through the link (``via_link``: its liveliness), whether a link is there at all."""
+    line = f"no joint state received for {timeout_s:g} s"
+    if via_link is None:
+        return line
+    if via_link.alive:
+        return (
+            f"{line}: the link is up but forwarded none (no plant publishing, or a link started "
+            "with --states direct: start it without, or this operator with --states direct too)"
+        )
+    return f"{line}: no link is up (the states come through it)"
+
+
+def run_realtime(
+    node: OperatorNode,
+    inbox: Inbox,
+    link: Presence | None = None,
+    *,
+    via_link: Presence | None = None,
+) -> None:
     """Tick on each arrival of states, on the newest, until the scenario's duration; with no
     state :data:`COAST_PERIODS` periods after the last tick, tick on the state held, for up to
     :data:`COAST_LIMIT_PERIODS` after the last state was taken (a PlantStatus does not count).
@@ -656,15 +676,18 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
             forwards (on ``state``, where the inbox listens too) ends the run: that link
             carries the state path, which would be bypassed. None: the states come through the
             link, which a link that is away stops as well.
+        via_link: With the states through the link, its liveliness: only to tell, when no state
+            comes, whether a link is up (:func:`no_state_line`).
 
     Raises:
-        TeleopError: nothing received for ``state_timeout_s``, the link away that long, or
+        TeleopError: no state received for ``state_timeout_s`` (a PlantStatus does not
+            count), the link away that long, or
             (``link``) a state forwarded by the link.
     """
     cfg, clock = node.config, node.clock
     period = cfg.controller.period_s
     origin_s = 0.0  # the operator clock at the first state is t = 0
-    heard_s = clock.now_s()  # when the last sample came
+    heard_s = clock.now_s()  # when the last state came (taken or not; a PlantStatus is none)
     state_s = heard_s  # when the last state was taken
     link_s = heard_s  # when the link was last known to be there
     last_tick_s: float | None = None  # the operator clock at the last tick
@@ -682,13 +705,7 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
             wait = min(wait, last_tick_s + COAST_PERIODS * period - clock.now_s())
         sample = inbox.get(max(wait, 0.0))
         coast = sample is None
-        if coast:
-            if clock.now_s() - heard_s >= cfg.state_timeout_s - TIME_TOL_S:  # (float waits)
-                raise TeleopError(f"no joint state received for {cfg.state_timeout_s:g} s")
-            taken = coasting  # the state held, again
-        else:
-            heard_s = clock.now_s()
-            taken = False
+        taken = coast and coasting  # the state held, again
         while sample is not None:
             if sample.key == status_key:
                 node.on_status(sample.payload)
@@ -698,11 +715,16 @@ def run_realtime(node: OperatorNode, inbox: Inbox, link: Presence | None = None)
                     "use; start it with --states direct too, or this operator without it"
                 )
             else:
+                heard_s = clock.now_s()
                 if taken:
                     node.stats.skipped_states += 1
                 if node.absorb(sample.payload):
                     taken, state_s = True, clock.now_s()
             sample = inbox.get_nowait()
+        # The plant's statuses keep coming while its states do not reach this operator (a
+        # link away, or one that does not forward them): they do not hold the timeout off.
+        if clock.now_s() - heard_s >= cfg.state_timeout_s - TIME_TOL_S:  # (float waits)
+            raise TeleopError(no_state_line(cfg.state_timeout_s, via_link))
         if link is not None:
             node.stats.link_losses = link.losses
             if link.alive:
@@ -744,6 +766,7 @@ __all__ = [
     "OperatorLoopConfig",
     "OperatorNode",
     "OperatorStats",
+    "no_state_line",
     "plant_restarted",
     "run_lockstep",
     "run_realtime",
