@@ -27,6 +27,7 @@ from teleop.messages import (
     StateBatch,
     TorqueCommand,
     decode,
+    decode_seq,
     encode,
 )
 
@@ -414,11 +415,11 @@ def test_fuzz_random_bytes_raise_only_decode_error() -> None:
     assert valid == 0
 
 
-def test_fuzz_mutated_valid_payloads_raise_only_decode_error() -> None:
-    rng = np.random.default_rng(7)
+def _mutated(seed: int, n: int):
+    """(original message, payload) for ``n`` valid payloads mutated in one of four ways."""
+    rng = np.random.default_rng(seed)
     samples = [sample(cls, seed) for cls in tm.MESSAGE_TYPES for seed in range(3)]
-    outcomes = {True: 0, False: 0}
-    for i in range(12_000):
+    for i in range(n):
         msg = samples[i % len(samples)]
         payload = bytearray(encode(msg))
         kind = i % 4
@@ -454,11 +455,62 @@ def test_fuzz_mutated_valid_payloads_raise_only_decode_error() -> None:
             else:
                 body["k" + str(int(rng.integers(3)))] = 0
             payload = bytearray(msgpack.packb(body))
-        outcomes[_check_outcome(bytes(payload))] += 1
+        yield msg, bytes(payload)
+
+
+def test_fuzz_mutated_valid_payloads_raise_only_decode_error() -> None:
+    outcomes = {True: 0, False: 0}
+    for _, payload in _mutated(7, 12_000):
+        outcomes[_check_outcome(payload)] += 1
     assert outcomes[True] > 0 and outcomes[False] > 0  # the fuzz reached both outcomes
 
 
 # --- the documented schema, used without teleop's encoder -----------------------------------
+
+
+def test_decode_seq_reads_the_seq_of_what_decode_accepts_and_checks_no_less_framing() -> None:
+    """``decode_seq`` (the link's read) gives the seq of every payload ``decode`` accepts, and
+    refuses only what ``decode`` refuses too: it checks the bytes, the map, the version, the
+    type and the set of fields, and the seq, not the other fields' values."""
+    reads = {"same": 0, "content only": 0, "refused": 0}
+    for msg, payload in _mutated(11, 6_000):
+        cls = type(msg)
+        try:
+            decoded = decode(payload, expected=cls)
+        except DecodeError:
+            decoded = None
+        try:
+            seq = decode_seq(payload, cls)
+        except DecodeError as err:
+            assert BUG_MARKER not in str(err), str(err)
+            assert decoded is None, payload  # a subset of decode's checks
+            reads["refused"] += 1
+            continue
+        if decoded is not None:
+            assert seq == decoded.seq
+            reads["same"] += 1
+        else:
+            reads["content only"] += 1
+    assert all(reads.values()), reads  # the fuzz reached each outcome
+    tc = sample(TorqueCommand)
+    nan_tau = _with(body_of(tc), tau=np.full(7, NAN).tobytes())
+    with pytest.raises(DecodeError, match="tau"):
+        decode(nan_tau, expected=TorqueCommand)
+    assert decode_seq(nan_tau, TorqueCommand) == tc.seq  # the content is the receiver's
+    refused = [
+        _with(body_of(tc), seq=-1),
+        _with(body_of(tc), seq=True),
+        _with(_NO_SEQ),
+        _with(body_of(tc), extra=0),
+        _with(body_of(tc), v=1),
+        encode(sample(JointState)),
+        b"\x00 not a command",
+        encode(tc) + b"\x00",
+        b"\x81\xa1v" + b"\x02" * 300,
+    ]
+    for payload in refused:
+        with pytest.raises(DecodeError):
+            decode_seq(payload, TorqueCommand)
 
 
 def _doc_block(marker: str) -> str:

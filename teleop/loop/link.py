@@ -1,8 +1,9 @@
 """The link's side of the loop: two impairment models between operator and plant.
 
 :class:`LinkNode` owns the command-path and the state-path :class:`~teleop.link.LinkModel`,
-decodes payloads only to read their ``seq`` (and, in lockstep, their time), forwards the exact
-bytes, makes one LinkTelemetry record per message (published in LinkTelemetryBatch messages:
+decodes payloads only to read their ``seq`` (in realtime with
+:func:`~teleop.messages.decode_seq`: the framing, type and seq checked, the rest being the
+receiver's to check; in lockstep whole, for their time too), forwards the exact bytes, makes one LinkTelemetry record per message (published in LinkTelemetryBatch messages:
 :meth:`LinkNode.flush_telemetry`), publishes one ``link/changes`` record per settings change,
 and answers ``link/control``. Its transport and clock are arguments.
 
@@ -62,6 +63,7 @@ from teleop.messages import (
     StateRoute,
     TorqueCommand,
     decode,
+    decode_seq,
     encode,
 )
 from teleop.settings.flags import flag
@@ -171,7 +173,7 @@ class PathStats:
     """What the loop measures on one path, beyond the model's own counters."""
 
     def __init__(self) -> None:
-        self.undecodable = 0
+        self.undecodable = 0  # realtime: not framed as the path's type, or no valid seq
         self.delivered = 0
         self.sum_chosen_s = 0.0
         self.sum_realized_s = 0.0
@@ -452,7 +454,7 @@ class LinkNode:
     def _seq_of(self, channel: str, payload: bytes) -> int | None:
         expected = TorqueCommand if channel == COMMAND else JointState
         try:
-            return decode(payload, expected=expected).seq
+            return decode_seq(payload, expected)  # the content is the receiver's to check
         except DecodeError:
             self.stats[channel].undecodable += 1
             return None

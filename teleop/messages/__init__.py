@@ -11,7 +11,14 @@ Usage::
 use this package.
 """
 
-from teleop.messages.codec import ENCODING, MAX_PAYLOAD_BYTES, SCHEMA_VERSION, decode, encode
+from teleop.messages.codec import (
+    ENCODING,
+    MAX_PAYLOAD_BYTES,
+    SCHEMA_VERSION,
+    decode,
+    decode_seq,
+    encode,
+)
 from teleop.messages.fields import NQ
 from teleop.messages.keys import DEFAULT_STATE_ROUTE, Keys, StateRoute
 from teleop.messages.schema import (
@@ -70,5 +77,6 @@ __all__ = [
     "NoCommand",
     "TorqueCommand",
     "decode",
+    "decode_seq",
     "encode",
 ]

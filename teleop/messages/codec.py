@@ -157,6 +157,26 @@ def decode(payload: bytes, expected: type[Message] | None = None) -> Message:
             ``expected``, if given). Nothing else is raised for any bytes whatsoever.
         TypeError: if ``expected`` is not a message type (a programming error).
     """
+    return _checked(payload, expected, _from_body)
+
+
+def decode_seq(payload: bytes, expected: type[Message]) -> int:
+    """The ``seq`` of a payload that must hold a message of type ``expected``, for a forwarder
+    that reads nothing else of it (the link): every check of :func:`decode` on the bytes, the
+    map, the version, the type and the set of fields, and on ``seq``, but the message is not
+    built, so its other fields' values are not checked. Whoever acts on the message decodes
+    it.
+
+    Raises:
+        DecodeError: for any payload :func:`decode` refuses on those checks; nothing else.
+        TypeError: if ``expected`` is not a message type (a programming error).
+    """
+    return _checked(payload, expected, _seq_of_body)
+
+
+def _checked(payload: bytes, expected: type[Message] | None, read):
+    """``read(body, float32, size, expected)`` of the payload's map, after the size checks,
+    with :func:`decode`'s contract: DecodeError and nothing else, whatever the bytes."""
     if expected is not None and expected not in _FIELDS:
         raise TypeError(f"expected must be a message type, not {expected!r}")
     if not isinstance(payload, bytes | bytearray | memoryview):
@@ -172,7 +192,7 @@ def decode(payload: bytes, expected: type[Message] | None = None) -> Message:
     data = payload if isinstance(payload, bytes) else bytes(payload)
     try:
         body, float32 = _read_map(data)
-        return _from_body(body, float32, size, expected)
+        return read(body, float32, size, expected)
     except DecodeError:
         raise
     except Exception as exc:  # keep the contract even if a check has a bug; tests assert never
@@ -333,9 +353,10 @@ def _walk(data: bytes, at: int, name: str) -> None:
             raise _refuse(name, kind, "must be a value of the schema")
 
 
-def _from_body(
+def _message_type(
     body: dict[str, object], float32: list[str], size: int, expected: type[Message] | None
-) -> Message:
+) -> type[Message]:
+    """The message type of a map: its version, type tag, size cap and set of fields checked."""
     version = body.get("v")
     if not (type(version) is int and version == SCHEMA_VERSION):  # type(): True == 1
         raise f.fail("v", version, f"schema version must be {SCHEMA_VERSION}")
@@ -358,6 +379,21 @@ def _from_body(
         name = float32[0]
         raise f.fail(name, body[name], "must be a msgpack float64 or int, not float32 (a "
                      "float32 Unix time has 128-s steps)")  # fmt: skip
+    return cls
+
+
+def _seq_of_body(
+    body: dict[str, object], float32: list[str], size: int, expected: type[Message] | None
+) -> int:
+    _message_type(body, float32, size, expected)
+    return f.seq("seq", body["seq"])
+
+
+def _from_body(
+    body: dict[str, object], float32: list[str], size: int, expected: type[Message] | None
+) -> Message:
+    cls = _message_type(body, float32, size, expected)
+    names = _FIELDS[cls]
     values = {}
     for name in names:
         value = body[name]
