@@ -582,7 +582,7 @@ def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm)
     bench = realtime_bench(arm, 1.0)
     arrivals = [(k / RATE_HZ, joint_state(k, wobble(k)), KEYS.state_raw) for k in range(120)]
     link = ScriptedPresence(bench.clock, [(0.0, 0.055), (0.295, 0.445)])
-    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link)
+    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link, direct=True)
     stats = bench.node.stats
     sent = [c.state_seq for c in bench.new_commands()]
     assert sent[0] == 6 and not set(sent) & set(range(30, 45)), sent
@@ -596,7 +596,7 @@ def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm)
                                            state_timeout_s=0.3)  # fmt: skip
     link = ScriptedPresence(bench.clock, [(0.5, 10.0)])
     with pytest.raises(TeleopError, match="no link: its liveliness token away for 0.3 s"):
-        run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link)
+        run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals), link, direct=True)
     # seen last with state 49 at 0.49 s; the states kept coming: the link's absence ended it
     assert bench.clock.now_s() == pytest.approx(0.49 + 0.3)
     # a link that forwards the states as well (on ``state``) would bypass its own state path
@@ -604,26 +604,37 @@ def test_with_the_states_direct_the_loop_ticks_only_while_the_link_is_there(arm)
     forwarded = [*arrivals[:10], (0.1, joint_state(10, wobble(10)), KEYS.state)]
     with pytest.raises(TeleopError, match="the link forwards the states"):
         run_realtime(bench.node, ScriptedInbox(bench.clock, forwarded),
-                     ScriptedPresence(bench.clock, []))  # fmt: skip
+                     ScriptedPresence(bench.clock, []), direct=True)  # fmt: skip
     assert bench.node.stats.ticks == 10
 
 
 def test_no_state_through_the_link_says_whether_a_link_is_up(arm):
-    """States through the link and none comes: the one line tells a link that is up but
-    forwards none (a link started with --states direct, or no plant) from no link at all."""
+    """States through the link and none taken: the one line tells a link that is up but
+    forwards none (a link started with --states direct, or no plant) from no link at all, and
+    counts the states refused meanwhile, which do not hold the timeout off."""
     from teleop.errors import TeleopError
     from teleop.loop.operator import no_state_line, run_realtime
 
-    assert no_state_line(0.5, None) == "no joint state received for 0.5 s"
+    assert no_state_line(0.5, 0, None) == "no joint state received for 0.5 s"
     for away, said in (([], "the link is up but forwarded none"), ([(0.0, 9.0)], "no link is up")):
         bench = realtime_bench(arm, 5.0)
         bench.node.config = OperatorLoopConfig(duration_s=5.0, clock=ClockMode.REALTIME,
                                                state_timeout_s=0.5)  # fmt: skip
         with pytest.raises(TeleopError, match=said) as info:
             run_realtime(bench.node, ScriptedInbox(bench.clock, []),
-                         via_link=ScriptedPresence(bench.clock, away))  # fmt: skip
+                         ScriptedPresence(bench.clock, away))  # fmt: skip
         assert str(info.value).startswith("no joint state received for 0.5 s: ")
         assert "\n" not in str(info.value) and bench.node.stats.ticks == 0
+    # a state taken at 0.1 s, then only refused ones (garbage, the same seq again) to 0.5 s
+    bench = realtime_bench(arm, 5.0)
+    bench.node.config = OperatorLoopConfig(duration_s=5.0, clock=ClockMode.REALTIME,
+                                           state_timeout_s=0.5)  # fmt: skip
+    refused = [(0.1 + 0.05 * i, b"\x00" if i % 2 else joint_state(1, Q0)) for i in range(1, 9)]
+    with pytest.raises(TeleopError, match=r"for 0.5 s \(8 refused: invalid or older"):
+        run_realtime(bench.node, ScriptedInbox(bench.clock, [(0.1, joint_state(1, Q0))] + refused))
+    assert bench.clock.now_s() == pytest.approx(0.1 + 0.5, abs=1e-6)
+    with pytest.raises(ValueError, match="liveliness"):
+        run_realtime(bench.node, ScriptedInbox(bench.clock, []), direct=True)
 
 
 def test_a_realtime_run_waits_through_a_hold_before_its_first_tick(arm):

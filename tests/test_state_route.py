@@ -196,7 +196,8 @@ def test_an_operator_expecting_forwarded_states_beside_a_link_that_forwards_none
 
     port = free_block(TRIO_PORTS)
     with Procs() as procs:
-        plant, link, operator = start_trio(procs, port, 0.2, ["--state-timeout", "2"],
+        # 5 s: the link's token is surely known by then, even on a loaded machine
+        plant, link, operator = start_trio(procs, port, 0.2, ["--state-timeout", "5"],
                                            link_args=["--states", "direct"])  # fmt: skip
         assert operator.popen.wait(timeout=60) == 2, operator.log_text()
         errors = [line for line in operator.log_text().splitlines()
@@ -204,5 +205,5 @@ def test_an_operator_expecting_forwarded_states_beside_a_link_that_forwards_none
         procs.stop(link)
         procs.stop(plant)
     assert len(errors) == 1, errors
-    assert "no joint state received for 2 s: the link is up but forwarded none" in errors[0]
+    assert "no joint state received for 5 s: the link is up but forwarded none" in errors[0]
     assert "Traceback" not in operator.log_text()

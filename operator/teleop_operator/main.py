@@ -121,9 +121,8 @@ def run_command(args: argparse.Namespace) -> int:
                             thread_meter=meter)  # fmt: skip
         state_key = keys.state_lockstep if lockstep else keys.operator_states(config.states)
         subscribed = [state_key, keys.plant_status]
-        direct = config.states is StateRoute.DIRECT  # then the link's token tells it is there
-        token = None if lockstep else transport.watch(keys.link_alive)
-        link, via_link = (token, None) if direct else (None, token)  # (run_realtime)
+        direct = config.states is StateRoute.DIRECT
+        link = None if lockstep else transport.watch(keys.link_alive)  # is it there?
         if direct:  # and a link that forwards the states too is refused (run_realtime)
             subscribed.append(keys.state)
         if config.control_cpu is None:
@@ -141,7 +140,7 @@ def run_command(args: argparse.Namespace) -> int:
                 lambda: (
                     run_lockstep(node, inbox)
                     if lockstep
-                    else run_realtime(node, inbox, link, via_link=via_link)
+                    else run_realtime(node, inbox, link, direct=direct)
                 )
             )
         except Exception as exc:  # not ours (a network error, a bug): write what we have, fail

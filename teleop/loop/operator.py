@@ -642,10 +642,13 @@ def _compute_keywords(cls: type) -> frozenset[str]:
     return frozenset(takes)
 
 
-def no_state_line(timeout_s: float, via_link: Presence | None) -> str:
-    """Why the loop stops when no state came for ``timeout_s`` [s], in one line; with the
-    states through the link (``via_link``: its liveliness), whether a link is there at all."""
+def no_state_line(timeout_s: float, refused: int, via_link: Presence | None) -> str:
+    """Why the loop stops when it took no state for ``timeout_s`` [s], in one line: how many it
+    refused meanwhile (``refused``: invalid or older than the one held), and, with the states
+    through the link (``via_link``: its liveliness), whether a link is there at all."""
     line = f"no joint state received for {timeout_s:g} s"
+    if refused:
+        line += f" ({refused} refused: invalid or older than the one held)"
     if via_link is None:
         return line
     if via_link.alive:
@@ -656,12 +659,12 @@ def no_state_line(timeout_s: float, via_link: Presence | None) -> str:
     return f"{line}: no link is up (the states come through it)"
 
 
+def _refused(stats: OperatorStats) -> int:
+    return stats.invalid_states + stats.out_of_order_states
+
+
 def run_realtime(
-    node: OperatorNode,
-    inbox: Inbox,
-    link: Presence | None = None,
-    *,
-    via_link: Presence | None = None,
+    node: OperatorNode, inbox: Inbox, link: Presence | None = None, *, direct: bool = False
 ) -> None:
     """Tick on each arrival of states, on the newest, until the scenario's duration; with no
     state :data:`COAST_PERIODS` periods after the last tick, tick on the state held, for up to
@@ -670,31 +673,35 @@ def run_realtime(
     Args:
         node: The operator.
         inbox: Its states and PlantStatus messages.
-        link: With the states direct from the plant (``--states direct``), the link's
-            liveliness: while its token is away the loop takes states but does not tick (its
-            commands would reach no one; counted in ``link_wait_states``); and a state the link
-            forwards (on ``state``, where the inbox listens too) ends the run: that link
-            carries the state path, which would be bypassed. None: the states come through the
-            link, which a link that is away stops as well.
-        via_link: With the states through the link, its liveliness: only to tell, when no state
-            comes, whether a link is up (:func:`no_state_line`).
+        link: The link's liveliness (None: not watched). With the states through the link, it
+            only tells, when none comes, whether a link is up (:func:`no_state_line`).
+        direct: The states come from the plant directly (``--states direct``; ``link`` must
+            be watched): while the link's token is away the loop takes states but does not
+            tick (its commands would reach no one; counted in ``link_wait_states``), and a
+            state the link forwards (on ``state``, where the inbox listens too) ends the run:
+            that link carries the state path, which would be bypassed. Otherwise a link that
+            is away stops the states as well.
 
     Raises:
-        TeleopError: no state received for ``state_timeout_s`` (a PlantStatus does not
-            count), the link away that long, or
-            (``link``) a state forwarded by the link.
+        TeleopError: no state taken for ``state_timeout_s`` (a PlantStatus, or a state refused,
+            does not count), the link away that long (``direct``), or (``direct``) a state
+            forwarded by the link.
+        ValueError: ``direct`` without ``link``.
     """
+    if direct and link is None:
+        raise ValueError("direct states need the link's liveliness watched")
+    via_link, link = (None, link) if direct else (link, None)
     cfg, clock = node.config, node.clock
     period = cfg.controller.period_s
     origin_s = 0.0  # the operator clock at the first state is t = 0
-    heard_s = clock.now_s()  # when the last state came (taken or not; a PlantStatus is none)
-    state_s = heard_s  # when the last state was taken
-    link_s = heard_s  # when the link was last known to be there
+    state_s = clock.now_s()  # when the last state was taken (the state timeout counts from it)
+    refused_before = _refused(node.stats)  # states refused before that
+    link_s = state_s  # when the link was last known to be there
     last_tick_s: float | None = None  # the operator clock at the last tick
     status_key = node.keys.plant_status
     forwarded_key = node.keys.state if link is not None else None  # refused with direct states
     while not node.done:
-        wait = cfg.state_timeout_s - (clock.now_s() - heard_s)
+        wait = cfg.state_timeout_s - (clock.now_s() - state_s)
         link_up = link is None or link.alive
         coasting = (
             link_up
@@ -715,16 +722,18 @@ def run_realtime(
                     "use; start it with --states direct too, or this operator without it"
                 )
             else:
-                heard_s = clock.now_s()
                 if taken:
                     node.stats.skipped_states += 1
                 if node.absorb(sample.payload):
                     taken, state_s = True, clock.now_s()
+                    refused_before = _refused(node.stats)
             sample = inbox.get_nowait()
         # The plant's statuses keep coming while its states do not reach this operator (a
-        # link away, or one that does not forward them): they do not hold the timeout off.
-        if clock.now_s() - heard_s >= cfg.state_timeout_s - TIME_TOL_S:  # (float waits)
-            raise TeleopError(no_state_line(cfg.state_timeout_s, via_link))
+        # link away, or one that does not forward them): they do not hold the timeout off,
+        # nor do states it refuses.
+        if not node.done and clock.now_s() - state_s >= cfg.state_timeout_s - TIME_TOL_S:
+            refused = _refused(node.stats) - refused_before  # (TIME_TOL_S: float waits)
+            raise TeleopError(no_state_line(cfg.state_timeout_s, refused, via_link))
         if link is not None:
             node.stats.link_losses = link.losses
             if link.alive:
