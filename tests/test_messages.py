@@ -418,7 +418,7 @@ def test_fuzz_random_bytes_raise_only_decode_error() -> None:
 def _mutated(seed: int, n: int):
     """(original message, payload) for ``n`` valid payloads mutated in one of four ways."""
     rng = np.random.default_rng(seed)
-    samples = [sample(cls, seed) for cls in tm.MESSAGE_TYPES for seed in range(3)]
+    samples = [sample(cls, k) for cls in tm.MESSAGE_TYPES for k in range(3)]
     for i in range(n):
         msg = samples[i % len(samples)]
         payload = bytearray(encode(msg))
@@ -489,7 +489,12 @@ def test_decode_seq_reads_the_seq_of_what_decode_accepts_and_checks_no_less_fram
         if decoded is not None:
             assert seq == decoded.seq
             reads["same"] += 1
-        else:
+        else:  # decode refused a field's value, not the framing, the header or the seq
+            with pytest.raises(DecodeError) as info:
+                decode(payload, expected=cls)
+            refusal = str(info.value)
+            assert not refusal.startswith(("payload", "v=", "type=", "seq=", cls.TYPE)), refusal
+            assert "float32" not in refusal, refusal
             reads["content only"] += 1
     assert all(reads.values()), reads  # the fuzz reached each outcome
     tc = sample(TorqueCommand)
@@ -506,11 +511,17 @@ def test_decode_seq_reads_the_seq_of_what_decode_accepts_and_checks_no_less_fram
         encode(sample(JointState)),
         b"\x00 not a command",
         encode(tc) + b"\x00",
-        b"\x81\xa1v" + b"\x02" * 300,
+        _with(body_of(tc), t_s=msgpack.ExtType(1, b"")),
+        msgpack.packb({**body_of(tc), "t_s": 1.5}, use_single_float=True),  # float32
+        _with(body_of(tc), tau=b"\x00" * 300),  # framed, over the type's 256 bytes
     ]
     for payload in refused:
         with pytest.raises(DecodeError):
+            decode(payload, expected=TorqueCommand)
+        with pytest.raises(DecodeError):
             decode_seq(payload, TorqueCommand)
+    with pytest.raises(TypeError):
+        decode_seq(encode(tc), None)
 
 
 def _doc_block(marker: str) -> str:

@@ -3,7 +3,8 @@
 :class:`LinkNode` owns the command-path and the state-path :class:`~teleop.link.LinkModel`,
 decodes payloads only to read their ``seq`` (in realtime with
 :func:`~teleop.messages.decode_seq`: the framing, type and seq checked, the rest being the
-receiver's to check; in lockstep whole, for their time too), forwards the exact bytes, makes one LinkTelemetry record per message (published in LinkTelemetryBatch messages:
+receiver's to check; in lockstep whole, for their time too), forwards the exact bytes, makes
+one LinkTelemetry record per message (published in LinkTelemetryBatch messages:
 :meth:`LinkNode.flush_telemetry`), publishes one ``link/changes`` record per settings change,
 and answers ``link/control``. Its transport and clock are arguments.
 

@@ -21,6 +21,7 @@ error messages describe values in at most ~80 characters (:func:`teleop.messages
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import fields
 from types import MappingProxyType
 from typing import TypeVar, overload
@@ -108,6 +109,7 @@ _FIXED = tuple(
 )  # fmt: skip
 
 M = TypeVar("M", bound=Message)
+R = TypeVar("R")
 
 
 def encode(msg: Message) -> bytes:
@@ -171,10 +173,16 @@ def decode_seq(payload: bytes, expected: type[Message]) -> int:
         DecodeError: for any payload :func:`decode` refuses on those checks; nothing else.
         TypeError: if ``expected`` is not a message type (a programming error).
     """
+    if expected not in _FIELDS:
+        raise TypeError(f"expected must be a message type, not {expected!r}")
     return _checked(payload, expected, _seq_of_body)
 
 
-def _checked(payload: bytes, expected: type[Message] | None, read):
+def _checked(
+    payload: bytes,
+    expected: type[Message] | None,
+    read: Callable[[dict[str, object], list[str], int, type[Message] | None], R],
+) -> R:
     """``read(body, float32, size, expected)`` of the payload's map, after the size checks,
     with :func:`decode`'s contract: DecodeError and nothing else, whatever the bytes."""
     if expected is not None and expected not in _FIELDS:
@@ -356,7 +364,8 @@ def _walk(data: bytes, at: int, name: str) -> None:
 def _message_type(
     body: dict[str, object], float32: list[str], size: int, expected: type[Message] | None
 ) -> type[Message]:
-    """The message type of a map: its version, type tag, size cap and set of fields checked."""
+    """The message type of a map: its version, type tag, size cap, set of fields and the absence
+    of float32 checked."""
     version = body.get("v")
     if not (type(version) is int and version == SCHEMA_VERSION):  # type(): True == 1
         raise f.fail("v", version, f"schema version must be {SCHEMA_VERSION}")
