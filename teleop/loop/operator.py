@@ -730,9 +730,9 @@ def run_realtime(
             sample = inbox.get_nowait()
         # The plant's statuses keep coming while its states do not reach this operator (a
         # link away, or one that does not forward them): they do not hold the timeout off,
-        # nor do states it refuses.
+        # nor do states it refuses. (TIME_TOL_S: the waits are in floats.)
         if not node.done and clock.now_s() - state_s >= cfg.state_timeout_s - TIME_TOL_S:
-            refused = _refused(node.stats) - refused_before  # (TIME_TOL_S: float waits)
+            refused = _refused(node.stats) - refused_before
             raise TeleopError(no_state_line(cfg.state_timeout_s, refused, via_link))
         if link is not None:
             node.stats.link_losses = link.losses
