@@ -15,7 +15,8 @@ the demo):
 * the control thread's own CPU time per tick, how many of the missed deadlines it spent off its
   CPU (and of those, switched out: preempted or blocked), and each CPU's steal time over the
   run;
-* the CPU each process used while the operator ran, as a share of one core;
+* the CPU each process used while the operator ran, as a share of one core, and the link's
+  and the viewer's as a ratio to the plant's (which tracks the VM's spell);
 * the loop's added delay: D̂ at the end − the link's realized mean delay, and the parts
   measured: the plant's send delay (a state's sampled instant → its put: the physics left to
   integrate, encoding, the put) and the state's age as a tick starts (its put → plant → link →
@@ -140,8 +141,13 @@ def report(rate: float, m: dict) -> None:
         + ", ".join(f"CPU {n} {v:.2%}" for n, v in (m.get("steal_share") or {}).items())
     )
     shares = m.get("cpu_share", {})
+    plant = shares.get("plant")
+    # The plant's share follows the VM's spell; the others' ratio to it much less.
+    ratios = ", ".join(f"{p} {shares[p] / plant:.2f}" for p in ("link", "viewer")
+                       if plant and shares.get(p) is not None)  # fmt: skip
     print("CPU while the operator ran, share of one core: "
-          + ", ".join(f"{p} {shares.get(p, float('nan')):.1%}" for p in PROCESSES))  # fmt: skip
+          + ", ".join(f"{p} {shares.get(p, float('nan')):.1%}" for p in PROCESSES)
+          + (f" (÷ the plant's: {ratios})" if ratios else ""))  # fmt: skip
     d_hat, realized = m["delay_final_s"], m["delay_realized_mean_s"]
     added = None if realized is None else d_hat - realized
     age = op.get("state_age_p50_ms")
