@@ -71,18 +71,50 @@ def steal_times_s(stat: str | None = None) -> dict[int, float] | None:
     return steal or None
 
 
-def on_hypervisor(cpuinfo: str | None = None) -> bool:
-    """Whether this system runs on a hypervisor, as x86 CPUs report it: the ``hypervisor`` flag
-    in ``/proc/cpuinfo`` (``cpuinfo``: its text; None: read it). False where it cannot tell
-    (another architecture, or no such file)."""
+#: Words in the firmware's (DMI's) vendor or product name that only a virtual machine's has.
+VIRTUAL_VENDORS = ("qemu", "kvm", "vmware", "virtualbox", "innotek", "xen", "bochs", "bhyve",
+                   "parallels", "amazon ec2", "google compute engine", "openstack",
+                   "virtual machine", "cloud hypervisor", "firecracker")  # fmt: skip
+
+
+def _read(path: Path) -> str:
     try:
-        text = Path("/proc/cpuinfo").read_text() if cpuinfo is None else cpuinfo
+        return path.read_bytes().decode("utf-8", "replace")
     except OSError:
-        return False
-    return any(
-        line.startswith("flags") and "hypervisor" in line.split(":", 1)[-1].split()
-        for line in text.splitlines()
-    )
+        return ""
 
 
-__all__ = ["ThreadUsage", "on_hypervisor", "steal_times_s", "thread_usage"]
+def on_hypervisor(root: Path = Path("/")) -> bool:
+    """Whether this system runs on a hypervisor, by the first of these it shows (below ``root``,
+    for tests):
+
+    * the x86 CPUs' ``hypervisor`` flag in ``/proc/cpuinfo``;
+    * a hypervisor named in ``/sys/hypervisor/type`` (Xen, on any architecture);
+    * a virtual machine's firmware: a :data:`VIRTUAL_VENDORS` word in the DMI vendor or product
+      name (``/sys/class/dmi/id``: x86 and ARM servers alike);
+    * a device tree of a virtual machine: a ``hypervisor`` node, or ``linux,dummy-virt`` (QEMU's
+      ``virt`` board) among the machine's ``compatible`` names (ARM, RISC-V);
+    * steal time on any CPU (``/proc/stat``): only a hypervisor takes any.
+
+    False where none of these tells (bare metal, or a guest that hides itself and has not been
+    stolen from yet).
+    """
+    cpuinfo = _read(root / "proc/cpuinfo")
+    if any(line.startswith("flags") and "hypervisor" in line.split(":", 1)[-1].split()
+           for line in cpuinfo.splitlines()):  # fmt: skip
+        return True
+    if _read(root / "sys/hypervisor/type").strip():
+        return True
+    dmi = root / "sys/class/dmi/id"
+    firmware = f"{_read(dmi / 'sys_vendor')} {_read(dmi / 'product_name')}".lower()
+    if any(word in firmware for word in VIRTUAL_VENDORS):
+        return True
+    tree = root / "proc/device-tree"
+    if (tree / "hypervisor").exists() or "linux,dummy-virt" in _read(tree / "compatible"):
+        return True
+    stat = _read(root / "proc/stat")
+    steal = steal_times_s(stat) if stat else None
+    return bool(steal) and any(v > 0 for v in steal.values())
+
+
+__all__ = ["VIRTUAL_VENDORS", "ThreadUsage", "on_hypervisor", "steal_times_s", "thread_usage"]

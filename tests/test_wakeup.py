@@ -87,12 +87,43 @@ def test_auto_does_not_ask_on_a_vm_for_an_isolated_loop_at_a_period_shorter_than
     )
 
 
-def test_a_hypervisor_is_told_by_the_x86_cpu_flag():
-    flags = "processor\t: 0\nflags\t\t: fpu vme sse2 hypervisor lahf_lm\n"
-    assert on_hypervisor(flags)
-    assert not on_hypervisor(flags.replace(" hypervisor", ""))
-    assert not on_hypervisor("model name\t: hypervisor-themed CPU\n")  # not the flags
-    assert not on_hypervisor("Features\t: fp asimd\n")  # an ARM CPU says nothing of it
+def _tree(root, files: dict[str, str]):
+    for name, text in files.items():
+        path = root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return root
+
+
+def test_a_hypervisor_is_told_by_any_of_its_signs(tmp_path):
+    """The x86 CPU flag, /sys/hypervisor, a virtual machine's firmware (DMI), a virtual device
+    tree, or steal time: each alone tells; a bare-metal ARM or x86 tree tells none."""
+    arm = {"proc/cpuinfo": "processor\t: 0\nFeatures\t: fp asimd\n",
+           "proc/stat": "cpu  1 2 3 4 5 6 7 0 0 0\ncpu0 1 2 3 4 5 6 7 0 0 0\n",
+           "sys/class/dmi/id/sys_vendor": "Ampere(R)\n",
+           "proc/device-tree/compatible": "ampere,mtjade\x00"}  # fmt: skip
+    x86 = {"proc/cpuinfo": "processor\t: 0\nmodel name\t: hypervisor-themed CPU\n"
+                           "flags\t\t: fpu vme sse2 lahf_lm\n",
+           "proc/stat": "cpu0 1 2 3 4 5 6 7 0 0 0\n",
+           "sys/class/dmi/id/sys_vendor": "Dell Inc.\n",
+           "sys/class/dmi/id/product_name": "PowerEdge R650\n"}  # fmt: skip
+    for n, bare in enumerate((arm, x86)):
+        assert not on_hypervisor(_tree(tmp_path / f"bare{n}", bare))
+    assert not on_hypervisor(tmp_path / "nothing")  # no files at all: cannot tell
+    signs = [
+        {"proc/cpuinfo": x86["proc/cpuinfo"].replace("sse2", "sse2 hypervisor")},
+        {"sys/hypervisor/type": "xen\n"},
+        {"sys/class/dmi/id/sys_vendor": "QEMU\n"},
+        {"sys/class/dmi/id/product_name": "Amazon EC2 m7g.large\n"},
+        {"sys/class/dmi/id/sys_vendor": "Microsoft Corporation\n",
+         "sys/class/dmi/id/product_name": "Virtual Machine\n"},
+        {"proc/device-tree/compatible": "linux,dummy-virt\x00"},
+        {"proc/device-tree/hypervisor/compatible": "xen,xen\x00"},
+        {"proc/stat": "cpu  1 2 3 4 5 6 7 9 0 0\ncpu0 1 2 3 4 5 6 7 9 0 0\n"},  # steal 9 ticks
+    ]  # fmt: skip
+    for n, sign in enumerate(signs):
+        for m, bare in enumerate((arm, x86)):
+            assert on_hypervisor(_tree(tmp_path / f"vm{n}-{m}", {**bare, **sign})), sign
 
 
 def test_a_process_holds_its_request_while_it_runs():
