@@ -7,6 +7,7 @@ driver (``run_realtime``) runs on a scripted inbox that advances a simulated clo
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -16,6 +17,7 @@ import pytest
 
 from teleop.clock import ClockMode, SimClock
 from teleop.control.controller import DelayAdaptiveController
+from teleop.errors import ConfigError
 from teleop.experiment.reference import run_duration_s
 from teleop.host import ThreadUsage, thread_usage
 from teleop.loop.operator import OperatorLoopConfig, OperatorNode
@@ -552,6 +554,29 @@ def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
     assert bench.clock.now_s() == pytest.approx(0.29 + 0.5, abs=1e-6)
     limit = COAST_LIMIT_PERIODS / COAST_PERIODS  # coasts after the last state, at most
     assert limit - 1 <= bench.node.stats.coast_ticks <= limit + 1
+
+
+@pytest.mark.parametrize(
+    ("after", "limit", "coasts"), [(3.0, 20.0, 3), (1.5, 4.5, 3), (1.5, 0.0, 0)]
+)
+def test_the_coast_settings_set_when_and_how_long_the_loop_coasts(arm, after, limit, coasts):
+    """The same 100-ms gap in the states as above (after state 40 at 0.40 s; state 51 at
+    0.51 s): with ``coast_after_periods=3`` the loop coasts every 3 periods (0.43, 0.46, 0.49
+    s), with ``coast_limit_periods=4.5`` only within 45 ms of the last state (0.415, 0.43,
+    0.445 s), and with 0 never; each coast tick a command on state 40."""
+    from teleop.loop.operator import run_realtime
+
+    bench = realtime_bench(arm, 1.0)
+    bench.node.config = dataclasses.replace(bench.node.config, coast_after_periods=after,
+                                            coast_limit_periods=limit)  # fmt: skip
+    arrivals = [(k / RATE_HZ, joint_state(k, wobble(k))) for k in range(120) if not 40 < k < 51]
+    run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
+    assert bench.node.stats.coast_ticks == coasts
+    assert [c.state_seq for c in bench.new_commands()].count(40) == 1 + coasts
+    for bad in ({"coast_after_periods": 1.0}, {"coast_limit_periods": -1.0},
+                {"coast_after_periods": float("nan")}):  # fmt: skip
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            OperatorLoopConfig(**bad)
 
 
 class ScriptedPresence:

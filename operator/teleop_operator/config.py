@@ -10,6 +10,7 @@ from teleop.errors import ConfigError
 from teleop.experiment.scenario import Scenario
 from teleop.link import LinkConfig
 from teleop.loop.link import check_state_route
+from teleop.loop.operator import OperatorLoopConfig
 from teleop.messages import DEFAULT_STATE_ROUTE, StateRoute
 from teleop.settings.flags import flag
 
@@ -34,18 +35,22 @@ class OperatorProcessConfig:
         states: Realtime: take the states from the link (``state``) or directly from the
             plant (``state/raw``, for a link started with ``--states direct``); directly, it
             ticks only while the link's liveliness token is declared.
+        coast_after_periods: Realtime: tick on the state held when none came this many
+            command periods after the last tick.
+        coast_limit_periods: Realtime: coast for at most this many command periods after the
+            last state came; 0: never.
     """
 
     scenario: Scenario = field(default_factory=Scenario)
     clock: ClockMode = flag(ClockMode.REALTIME, help="realtime or lockstep")
     state_timeout_s: float = flag(
-        10.0,
+        OperatorLoopConfig.state_timeout_s,
         name="--state-timeout",
         help="exit with an error after this long without a state (with --states direct, or "
         "without the link's liveliness token) [s]",
     )
     go_to_start_s: float = flag(
-        3.0,
+        OperatorLoopConfig.go_to_start_s,
         name="--go-to-start",
         help="duration of the move to the reference's start when the arm is elsewhere "
         "(realtime) [s]",
@@ -68,6 +73,18 @@ class OperatorProcessConfig:
         DEFAULT_STATE_ROUTE,
         help="realtime: take the states from the link (state) or directly from the plant "
         "(state/raw, for a link started with --states direct; ticks only while a link is up)",
+    )
+    coast_after_periods: float = flag(
+        OperatorLoopConfig.coast_after_periods,
+        name="--coast-after",
+        help="realtime: with no state this many command periods after the last tick, tick on "
+        "the state held (> 1)",
+    )
+    coast_limit_periods: float = flag(
+        OperatorLoopConfig.coast_limit_periods,
+        name="--coast-limit",
+        help="realtime: coast for at most this many command periods after the last state came "
+        "(0: never coast)",
     )
 
     def __post_init__(self) -> None:

@@ -103,6 +103,8 @@ def run_command(args: argparse.Namespace) -> int:
         clock=config.clock,
         state_timeout_s=config.state_timeout_s,
         go_to_start_s=config.go_to_start_s,
+        coast_after_periods=config.coast_after_periods,
+        coast_limit_periods=config.coast_limit_periods,
     )
     clock = WallClock()
     end = "duration"

@@ -11,8 +11,9 @@ and ticks the controller on it (the paper's
   path delays it) and the command leaves at t_k;
 * realtime (:func:`run_realtime`): on each arrival it takes the newest state queued (the ones it
   supersedes are counted as ``skipped_states``) and ticks at t = its clock − the clock at the
-  first state, and with no state :data:`COAST_PERIODS` periods after its last tick it ticks
-  on the state it holds (up to :data:`COAST_LIMIT_PERIODS` after the last state); the command
+  first state, and with no state 1.5 periods after its last tick it ticks on the state it
+  holds, for up to 20 periods after the last state (:data:`COAST_PERIODS`,
+  :data:`COAST_LIMIT_PERIODS`: ``--coast-after``, ``--coast-limit``); the command
   is committed at its true send time, after the compute time, so the held-input history holds
   true send times. With the states direct from the plant (``--states direct``) it ticks only
   while the link's liveliness token is there.
@@ -120,7 +121,8 @@ START_TOLERANCE_RAD = 0.01
 """Realtime: a first pose farther than this from the reference's start gets a move to it."""
 
 COAST_PERIODS = 1.5
-"""Realtime: with no state this many command periods after the last tick, the loop ticks on
+"""Realtime, the default of :attr:`OperatorLoopConfig.coast_after_periods` (``teleop operator
+--coast-after``): with no state this many command periods after the last tick, the loop ticks on
 the state it holds (a coast tick, counted in ``coast_ticks``), so that the commands keep their
 rate while states come late or in bursts (a jittery or stalled state path). The held state is
 taken at its measurement instant, so the prediction covers the longer time, and D̂ takes no
@@ -128,10 +130,11 @@ step on it (no new measurement: :mod:`teleop.control.controller`). Before, with 
 jitter, fewer than half of a realtime run's ticks ran."""
 
 COAST_LIMIT_PERIODS = 20.0
-"""Realtime: the loop coasts for at most this many command periods after the last state came
-(0.2 s at 100 Hz); then it waits for one. Commanding on an ever older state is open-loop
-control: once the states stop (a dead link or plant), the plant's watchdog is to hold the arm,
-not the operator to keep driving it."""
+"""Realtime, the default of :attr:`OperatorLoopConfig.coast_limit_periods` (``teleop operator
+--coast-limit``; 0: no coasting): the loop coasts for at most this many command periods after
+the last state came (0.2 s at 100 Hz); then it waits for one. Commanding on an ever older
+state is open-loop control: once the states stop (a dead link or plant), the plant's watchdog
+is to hold the arm, not the operator to keep driving it."""
 
 OVERLOAD_PERIODS = 2.0
 """Realtime: a tick that comes more than this many periods after the previous one (the loop
@@ -161,6 +164,10 @@ class OperatorLoopConfig:
         reenter: After a re-arm, restart the controller from the arm's current state on a
             re-entry reference (the module's text); False: resume the old controller on the
             reference where it is (the behaviour before re-entries, kept for comparison).
+        coast_after_periods: Realtime: tick on the state held when none came this many
+            command periods after the last tick (:data:`COAST_PERIODS`), > 1.
+        coast_limit_periods: Realtime: coast for at most this many command periods after the
+            last state came (:data:`COAST_LIMIT_PERIODS`), >= 0; 0: never coast.
     """
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -169,6 +176,8 @@ class OperatorLoopConfig:
     state_timeout_s: float = 10.0
     go_to_start_s: float = 3.0
     reenter: bool = True
+    coast_after_periods: float = COAST_PERIODS
+    coast_limit_periods: float = COAST_LIMIT_PERIODS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clock", ClockMode(self.clock))
@@ -182,6 +191,12 @@ class OperatorLoopConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be finite and > 0")
+        if not (np.isfinite(self.coast_after_periods) and self.coast_after_periods > 1):
+            raise ConfigError("coast_after_periods", self.coast_after_periods,
+                              "must be finite and > 1 [periods]")  # fmt: skip
+        if not (np.isfinite(self.coast_limit_periods) and self.coast_limit_periods >= 0):
+            raise ConfigError("coast_limit_periods", self.coast_limit_periods,
+                              "must be finite and >= 0 [periods]")  # fmt: skip
 
 
 @dataclass
@@ -667,8 +682,8 @@ def run_realtime(
     node: OperatorNode, inbox: Inbox, link: Presence | None = None, *, direct: bool = False
 ) -> None:
     """Tick on each arrival of states, on the newest, until the scenario's duration; with no
-    state :data:`COAST_PERIODS` periods after the last tick, tick on the state held, for up to
-    :data:`COAST_LIMIT_PERIODS` after the last state was taken (a PlantStatus does not count).
+    state ``coast_after_periods`` periods after the last tick, tick on the state held, for up to
+    ``coast_limit_periods`` after the last state was taken (a PlantStatus does not count).
 
     Args:
         node: The operator.
@@ -706,10 +721,10 @@ def run_realtime(
         coasting = (
             link_up
             and last_tick_s is not None
-            and clock.now_s() - state_s < COAST_LIMIT_PERIODS * period
+            and clock.now_s() - state_s < cfg.coast_limit_periods * period
         )
         if coasting:
-            wait = min(wait, last_tick_s + COAST_PERIODS * period - clock.now_s())
+            wait = min(wait, last_tick_s + cfg.coast_after_periods * period - clock.now_s())
         sample = inbox.get(max(wait, 0.0))
         coast = sample is None
         taken = coast and coasting  # the state held, again
