@@ -40,6 +40,7 @@ from teleop.loop.link import (
     run_realtime,
 )
 from teleop.messages import (
+    MAX_TELEMETRY_RECORDS,
     CommandBatch,
     JointState,
     Keys,
@@ -418,6 +419,7 @@ class Client:
         self.batches: queue.Queue[bytes] = queue.Queue()
         self.state_batches: queue.Queue[bytes] = queue.Queue()
         self.telemetry: list[LinkTelemetry] = []
+        self.telemetry_batches: list[int] = []  # the seq of each LinkTelemetryBatch received
         self.changes: list[LinkControl] = []
         s = self.session
         s.declare_subscriber(
@@ -430,10 +432,7 @@ class Client:
         s.declare_subscriber(
             KEYS.state_lockstep, lambda x: self.state_batches.put(x.payload.to_bytes())
         )
-        s.declare_subscriber(
-            KEYS.link_telemetry,
-            lambda x: self.telemetry.extend(records([x.payload.to_bytes()])),
-        )
+        s.declare_subscriber(KEYS.link_telemetry, self._on_telemetry)
         s.declare_subscriber(
             KEYS.link_changes,
             lambda x: self.changes.append(decode(x.payload.to_bytes(), LinkControl)),
@@ -460,6 +459,21 @@ class Client:
             self.pub_cmd.put(payload)
             sent.append(payload)
         return sent
+
+    def _on_telemetry(self, sample) -> None:
+        payload = sample.payload.to_bytes()
+        self.telemetry_batches.append(decode(payload, LinkTelemetryBatch).seq)
+        self.telemetry.extend(records([payload]))
+
+    def lost_telemetry(self) -> tuple[int, int]:
+        """(records, batches) never received, from the gaps in their seqs up to the last one
+        received: telemetry is published with CongestionControl.DROP, so a loaded machine may
+        drop a batch, which its receiver can count; nothing else may go missing."""
+        seqs = sorted(t.seq for t in self.telemetry)
+        batches = sorted(self.telemetry_batches)
+        if not seqs:
+            return 0, 0
+        return seqs[-1] + 1 - len(set(seqs)), batches[-1] + 1 - len(set(batches))
 
     def delivered(self, channel: str = "command") -> list[LinkTelemetry]:
         return [t for t in self.telemetry if t.channel == channel and t.fate == "delivered"]
@@ -642,10 +656,16 @@ def test_runtime_set_ramp_get_and_rejection():
                 sender.join()
             wait_until(lambda: len(client.changes) >= 2, WAIT_S, what="link/changes")
             # the queue drains: every command comes out (reliable), and one delivered telemetry
-            # per command (best effort: a loaded machine may drop a few)
+            # per command, but for whole batches a loaded machine dropped, each of them seen
+            # missing (best effort, counted)
             wait_until(lambda: len(client.cmd) >= len(sent), WAIT_S, what="the queue")
             got_n = wait_settled(lambda: len(client.delivered()), len(sent))
-            assert got_n >= 0.98 * len(sent), (got_n, len(sent))
+            lost_records, lost_batches = client.lost_telemetry()
+            # (a batch after the last one received may be lost unseen: one batch's slack)
+            slack = MAX_TELEMETRY_RECORDS
+            assert got_n + lost_records + slack >= len(sent), (got_n, lost_records, len(sent))
+            assert lost_records <= lost_batches * MAX_TELEMETRY_RECORDS, client.lost_telemetry()
+            assert got_n >= 0.9 * len(sent), (got_n, len(sent))
     first, second = client.changes[:2]
     assert first.op == "set" and first.t_s == step_s and first.settings["delay_s"] == 0.5
     assert second.t_s == ramp_s and second.settings["profile"] == "ramp"
