@@ -11,6 +11,7 @@ handled while it ran.
 from __future__ import annotations
 
 import os
+import re
 import resource
 import time
 from collections.abc import Callable
@@ -71,10 +72,13 @@ def steal_times_s(stat: str | None = None) -> dict[int, float] | None:
     return steal or None
 
 
-#: Words in the firmware's (DMI's) vendor or product name that only a virtual machine's has.
+#: Names in the firmware's (DMI's) vendor or product that only a virtual machine's has, matched
+#: as whole words, without regard to case.
 VIRTUAL_VENDORS = ("qemu", "kvm", "vmware", "virtualbox", "innotek", "xen", "bochs", "bhyve",
-                   "parallels", "amazon ec2", "google compute engine", "openstack",
-                   "virtual machine", "cloud hypervisor", "firecracker")  # fmt: skip
+                   "parallels", "amazon ec2", "google compute engine", "openstack", "kubevirt",
+                   "alibaba cloud ecs", "hyper-v", "apple virtualization", "virtual machine",
+                   "cloud hypervisor", "firecracker")  # fmt: skip
+_VIRTUAL = re.compile(r"\b(" + "|".join(map(re.escape, VIRTUAL_VENDORS)) + r")\b")
 
 
 def _read(path: Path) -> str:
@@ -84,14 +88,22 @@ def _read(path: Path) -> str:
         return ""
 
 
+def _exists(path: Path) -> bool:
+    try:
+        return path.exists()
+    except OSError:  # a masked /proc or /sys (a sandbox): cannot tell
+        return False
+
+
 def on_hypervisor(root: Path = Path("/")) -> bool:
     """Whether this system runs on a hypervisor, by the first of these it shows (below ``root``,
     for tests):
 
     * the x86 CPUs' ``hypervisor`` flag in ``/proc/cpuinfo``;
     * a hypervisor named in ``/sys/hypervisor/type`` (Xen, on any architecture);
-    * a virtual machine's firmware: a :data:`VIRTUAL_VENDORS` word in the DMI vendor or product
-      name (``/sys/class/dmi/id``: x86 and ARM servers alike);
+    * a virtual machine's firmware: a :data:`VIRTUAL_VENDORS` name in the DMI vendor or product
+      name (``/sys/class/dmi/id``: x86 and ARM servers alike), but for EC2's bare-metal
+      instances (a product name ending in ``.metal``);
     * a device tree of a virtual machine: a ``hypervisor`` node, or ``linux,dummy-virt`` (QEMU's
       ``virt`` board) among the machine's ``compatible`` names (ARM, RISC-V);
     * steal time on any CPU (``/proc/stat``): only a hypervisor takes any.
@@ -106,11 +118,12 @@ def on_hypervisor(root: Path = Path("/")) -> bool:
     if _read(root / "sys/hypervisor/type").strip():
         return True
     dmi = root / "sys/class/dmi/id"
-    firmware = f"{_read(dmi / 'sys_vendor')} {_read(dmi / 'product_name')}".lower()
-    if any(word in firmware for word in VIRTUAL_VENDORS):
+    product = _read(dmi / "product_name").strip().lower()
+    firmware = f"{_read(dmi / 'sys_vendor')} {product}".lower()
+    if _VIRTUAL.search(firmware) and not product.endswith(".metal"):  # EC2's bare metal: no VM
         return True
     tree = root / "proc/device-tree"
-    if (tree / "hypervisor").exists() or "linux,dummy-virt" in _read(tree / "compatible"):
+    if _exists(tree / "hypervisor") or "linux,dummy-virt" in _read(tree / "compatible"):
         return True
     stat = _read(root / "proc/stat")
     steal = steal_times_s(stat) if stat else None

@@ -40,7 +40,6 @@ from teleop.loop.link import (
     run_realtime,
 )
 from teleop.messages import (
-    MAX_TELEMETRY_RECORDS,
     CommandBatch,
     JointState,
     Keys,
@@ -83,6 +82,31 @@ def records(payloads) -> list[LinkTelemetry]:
     return [
         decode(r, LinkTelemetry) for p in payloads for r in decode(p, LinkTelemetryBatch).records
     ]
+
+
+def unexplained_loss(batches: list[tuple[int, list[int]]]) -> list[str]:
+    """What (batch seq, its records' seqs) of the telemetry batches received do not account
+    for: telemetry is published with CongestionControl.DROP, so a loaded machine may drop a
+    whole batch, which its receiver sees as a gap in the batch seq; within a batch and between
+    two consecutive batches the records' seqs must run on without a gap."""
+    problems, last = [], None
+    for seq, recs in sorted(batches):
+        if recs != list(range(recs[0], recs[0] + len(recs))):
+            problems.append(f"batch {seq}: records {recs} not consecutive")
+        if last is not None and seq == last[0] + 1 and recs[0] != last[1] + 1:
+            problems.append(f"batch {seq}: records {last[1] + 1}..{recs[0] - 1} missing")
+        if last is None and seq == 0 and recs[0] != 0:
+            problems.append(f"batch 0 starts at record {recs[0]}")
+        last = (seq, recs[-1])
+    return problems
+
+
+def test_telemetry_loss_is_explained_only_by_whole_batches_missing():
+    assert unexplained_loss([(0, [0, 1]), (1, [2, 3, 4]), (3, [9])]) == []  # batch 2 lost
+    assert unexplained_loss([(1, [5, 6])]) == []  # batch 0 lost, records 0..4 with it
+    assert unexplained_loss([(0, [0, 1]), (1, [3])]) == ["batch 1: records 2..2 missing"]
+    assert unexplained_loss([(0, [0, 2])]) == ["batch 0: records [0, 2] not consecutive"]
+    assert unexplained_loss([(0, [1])]) == ["batch 0 starts at record 1"]
 
 
 def link_control(op: str, settings: dict) -> bytes:
@@ -419,7 +443,8 @@ class Client:
         self.batches: queue.Queue[bytes] = queue.Queue()
         self.state_batches: queue.Queue[bytes] = queue.Queue()
         self.telemetry: list[LinkTelemetry] = []
-        self.telemetry_batches: list[int] = []  # the seq of each LinkTelemetryBatch received
+        # (batch seq, its records' seqs) of each LinkTelemetryBatch received
+        self.telemetry_batches: list[tuple[int, list[int]]] = []
         self.changes: list[LinkControl] = []
         s = self.session
         s.declare_subscriber(
@@ -462,18 +487,14 @@ class Client:
 
     def _on_telemetry(self, sample) -> None:
         payload = sample.payload.to_bytes()
-        self.telemetry_batches.append(decode(payload, LinkTelemetryBatch).seq)
-        self.telemetry.extend(records([payload]))
+        got = records([payload])
+        self.telemetry_batches.append((decode(payload, LinkTelemetryBatch).seq,
+                                       [t.seq for t in got]))  # fmt: skip
+        self.telemetry.extend(got)
 
-    def lost_telemetry(self) -> tuple[int, int]:
-        """(records, batches) never received, from the gaps in their seqs up to the last one
-        received: telemetry is published with CongestionControl.DROP, so a loaded machine may
-        drop a batch, which its receiver can count; nothing else may go missing."""
-        seqs = sorted(t.seq for t in self.telemetry)
-        batches = sorted(self.telemetry_batches)
-        if not seqs:
-            return 0, 0
-        return seqs[-1] + 1 - len(set(seqs)), batches[-1] + 1 - len(set(batches))
+    def unexplained_telemetry_loss(self) -> list[str]:
+        """:func:`unexplained_loss` of the batches received."""
+        return unexplained_loss(self.telemetry_batches)
 
     def delivered(self, channel: str = "command") -> list[LinkTelemetry]:
         return [t for t in self.telemetry if t.channel == channel and t.fate == "delivered"]
@@ -657,15 +678,11 @@ def test_runtime_set_ramp_get_and_rejection():
             wait_until(lambda: len(client.changes) >= 2, WAIT_S, what="link/changes")
             # the queue drains: every command comes out (reliable), and one delivered telemetry
             # per command, but for whole batches a loaded machine dropped, each of them seen
-            # missing (best effort, counted)
+            # missing (best effort); at least half of them came (the telemetry works at all)
             wait_until(lambda: len(client.cmd) >= len(sent), WAIT_S, what="the queue")
             got_n = wait_settled(lambda: len(client.delivered()), len(sent))
-            lost_records, lost_batches = client.lost_telemetry()
-            # (a batch after the last one received may be lost unseen: one batch's slack)
-            slack = MAX_TELEMETRY_RECORDS
-            assert got_n + lost_records + slack >= len(sent), (got_n, lost_records, len(sent))
-            assert lost_records <= lost_batches * MAX_TELEMETRY_RECORDS, client.lost_telemetry()
-            assert got_n >= 0.9 * len(sent), (got_n, len(sent))
+            assert client.unexplained_telemetry_loss() == []
+            assert got_n >= 0.5 * len(sent), (got_n, len(sent))
     first, second = client.changes[:2]
     assert first.op == "set" and first.t_s == step_s and first.settings["delay_s"] == 0.5
     assert second.t_s == ramp_s and second.settings["profile"] == "ramp"

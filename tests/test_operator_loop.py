@@ -557,13 +557,15 @@ def test_the_realtime_loop_coasts_on_the_state_held_while_none_comes(arm):
 
 
 @pytest.mark.parametrize(
-    ("after", "limit", "coasts"), [(3.0, 20.0, 3), (1.5, 4.5, 3), (1.5, 0.0, 0)]
+    ("after", "limit", "coasts"),
+    [(1.9, 20.0, 5), (1.5, 5.0, 3), (1.5, 4.0, 2), (1.5, 1.0, 0), (1.5, 0.0, 0)],
 )
 def test_the_coast_settings_set_when_and_how_long_the_loop_coasts(arm, after, limit, coasts):
     """The same 100-ms gap in the states as above (after state 40 at 0.40 s; state 51 at
-    0.51 s): with ``coast_after_periods=3`` the loop coasts every 3 periods (0.43, 0.46, 0.49
-    s), with ``coast_limit_periods=4.5`` only within 45 ms of the last state (0.415, 0.43,
-    0.445 s), and with 0 never; each coast tick a command on state 40."""
+    0.51 s): with ``coast_after_periods=1.9`` the loop coasts every 19 ms (0.419 ... 0.495 s),
+    with ``coast_limit_periods`` 5, 4 or 1 only at coast ticks within 50, 40 or 10 ms of the
+    last state (0.415, 0.43, 0.445 s; 0.415, 0.43 s; none), and with 0 never; each coast tick a
+    command on state 40, none of them a stall."""
     from teleop.loop.operator import run_realtime
 
     bench = realtime_bench(arm, 1.0)
@@ -573,7 +575,9 @@ def test_the_coast_settings_set_when_and_how_long_the_loop_coasts(arm, after, li
     run_realtime(bench.node, ScriptedInbox(bench.clock, arrivals))
     assert bench.node.stats.coast_ticks == coasts
     assert [c.state_seq for c in bench.new_commands()].count(40) == 1 + coasts
-    for bad in ({"coast_after_periods": 1.0}, {"coast_limit_periods": -1.0},
+    assert bench.node.stats.overload_ticks <= 1  # the first tick after the gap, at most
+    for bad in ({"coast_after_periods": 1.0}, {"coast_after_periods": 2.0},
+                {"coast_limit_periods": -1.0}, {"coast_limit_periods": True},
                 {"coast_after_periods": float("nan")}):  # fmt: skip
         with pytest.raises(ConfigError, match=next(iter(bad))):
             OperatorLoopConfig(**bad)

@@ -107,14 +107,18 @@ def test_a_hypervisor_is_told_by_any_of_its_signs(tmp_path):
            "proc/stat": "cpu0 1 2 3 4 5 6 7 0 0 0\n",
            "sys/class/dmi/id/sys_vendor": "Dell Inc.\n",
            "sys/class/dmi/id/product_name": "PowerEdge R650\n"}  # fmt: skip
-    for n, bare in enumerate((arm, x86)):
+    metal = {"sys/class/dmi/id/sys_vendor": "Amazon EC2\n",
+             "sys/class/dmi/id/product_name": "c7g.metal\n"}  # fmt: skip
+    xenon = {"sys/class/dmi/id/product_name": "Xenon Systems NITRO A6\n"}  # "xen", not a word
+    for n, bare in enumerate((arm, x86, {**arm, **metal}, {**x86, **xenon})):
         assert not on_hypervisor(_tree(tmp_path / f"bare{n}", bare))
     assert not on_hypervisor(tmp_path / "nothing")  # no files at all: cannot tell
     signs = [
         {"proc/cpuinfo": x86["proc/cpuinfo"].replace("sse2", "sse2 hypervisor")},
         {"sys/hypervisor/type": "xen\n"},
         {"sys/class/dmi/id/sys_vendor": "QEMU\n"},
-        {"sys/class/dmi/id/product_name": "Amazon EC2 m7g.large\n"},
+        {"sys/class/dmi/id/sys_vendor": "Amazon EC2\n",
+         "sys/class/dmi/id/product_name": "m7g.large\n"},
         {"sys/class/dmi/id/sys_vendor": "Microsoft Corporation\n",
          "sys/class/dmi/id/product_name": "Virtual Machine\n"},
         {"proc/device-tree/compatible": "linux,dummy-virt\x00"},

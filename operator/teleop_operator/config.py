@@ -78,13 +78,14 @@ class OperatorProcessConfig:
         OperatorLoopConfig.coast_after_periods,
         name="--coast-after",
         help="realtime: with no state this many command periods after the last tick, tick on "
-        "the state held (> 1)",
+        "the state held (> 1, < 2)",
     )
     coast_limit_periods: float = flag(
         OperatorLoopConfig.coast_limit_periods,
         name="--coast-limit",
-        help="realtime: coast for at most this many command periods after the last state came "
-        "(0: never coast)",
+        help="realtime: coast ticks come at most this many command periods after the last state "
+        "(0: never coast; a gap in the states over 2 periods then freezes D̂ on the next tick, "
+        "as a stall does)",
     )
 
     def __post_init__(self) -> None:

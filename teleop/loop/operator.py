@@ -146,6 +146,10 @@ the input history, so the replay models it exactly. Measured on the operator's o
 another host's clock skew does not enter."""
 
 
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True)
 class OperatorLoopConfig:
     """What the operator runs and how.
@@ -165,9 +169,12 @@ class OperatorLoopConfig:
             re-entry reference (the module's text); False: resume the old controller on the
             reference where it is (the behaviour before re-entries, kept for comparison).
         coast_after_periods: Realtime: tick on the state held when none came this many
-            command periods after the last tick (:data:`COAST_PERIODS`), > 1.
-        coast_limit_periods: Realtime: coast for at most this many command periods after the
-            last state came (:data:`COAST_LIMIT_PERIODS`), >= 0; 0: never coast.
+            command periods after the last tick (:data:`COAST_PERIODS`), in (1,
+            OVERLOAD_PERIODS): a coast tick is not a stall.
+        coast_limit_periods: Realtime: coast ticks come at most this many command periods after
+            the last state came (:data:`COAST_LIMIT_PERIODS`), >= 0; 0: never coast (a gap in
+            the states longer than OVERLOAD_PERIODS then freezes D̂ on the next tick, as a
+            stall does).
     """
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -191,12 +198,12 @@ class OperatorLoopConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be finite and > 0")
-        if not (np.isfinite(self.coast_after_periods) and self.coast_after_periods > 1):
-            raise ConfigError("coast_after_periods", self.coast_after_periods,
-                              "must be finite and > 1 [periods]")  # fmt: skip
-        if not (np.isfinite(self.coast_limit_periods) and self.coast_limit_periods >= 0):
-            raise ConfigError("coast_limit_periods", self.coast_limit_periods,
-                              "must be finite and >= 0 [periods]")  # fmt: skip
+        after, limit = self.coast_after_periods, self.coast_limit_periods
+        if not (_is_real(after) and 1 < after < OVERLOAD_PERIODS):
+            why = f"must be > 1 and < {OVERLOAD_PERIODS:g} [periods] (a coast tick is no stall)"
+            raise ConfigError("coast_after_periods", after, why)
+        if not (_is_real(limit) and np.isfinite(limit) and limit >= 0):
+            raise ConfigError("coast_limit_periods", limit, "must be finite and >= 0 [periods]")
 
 
 @dataclass
@@ -208,7 +215,7 @@ class OperatorStats:
     ``overload_ticks``: realtime ticks on which D̂ did not adapt because the loop had stalled
     (:data:`OVERLOAD_PERIODS`); in ``ticks``.
     ``coast_ticks``: realtime ticks on the state held, none having come for
-    :data:`COAST_PERIODS` periods; in ``ticks`` (or ``hold_ticks``).
+    ``coast_after_periods`` periods; in ``ticks`` (or ``hold_ticks``).
     ``state_ages_s``: realtime, the age of the state as each tick starts (plant → link →
     operator, and the wait for the tick), on the shared wall clock.
     ``reentry_times_s``: the tick time of each re-entry after a re-arm.
@@ -718,13 +725,15 @@ def run_realtime(
     while not node.done:
         wait = cfg.state_timeout_s - (clock.now_s() - state_s)
         link_up = link is None or link.alive
+        coast_s = None if last_tick_s is None else last_tick_s + cfg.coast_after_periods * period
+        # the coming coast tick itself within the limit after the last state
         coasting = (
             link_up
-            and last_tick_s is not None
-            and clock.now_s() - state_s < cfg.coast_limit_periods * period
+            and coast_s is not None
+            and coast_s - state_s <= cfg.coast_limit_periods * period + TIME_TOL_S
         )
         if coasting:
-            wait = min(wait, last_tick_s + cfg.coast_after_periods * period - clock.now_s())
+            wait = min(wait, coast_s - clock.now_s())
         sample = inbox.get(max(wait, 0.0))
         coast = sample is None
         taken = coast and coasting  # the state held, again
