@@ -583,6 +583,34 @@ def test_the_coast_settings_set_when_and_how_long_the_loop_coasts(arm, after, li
             OperatorLoopConfig(**bad)
 
 
+@pytest.mark.parametrize("drift", [50e-6, -50e-6])
+def test_a_drifting_plant_clock_is_taken_as_lag_or_as_fresher_states(arm, drift):
+    """Two hosts' clocks at rates 50 ppm apart (docs/numerics.md, "Measurement instants"): a
+    plant clock slower than the operator's makes every state look older by the drift so far,
+    so each is taken as measured that much earlier (its lag); a faster one keeps lowering the
+    least age, so each state is fresher than any before by the drift of one period, said as
+    such (lag 0). 60 s of 100-Hz states: at most 3 ms either way, no reset of the least age."""
+    bench = realtime_bench(arm, 1.0)
+    node = bench.node
+    period, n = 0.01, 6001
+    lags, fresher = [], []
+    for k in range(n):
+        t = k * period  # the tick, on the operator's clock
+        state = JointState(seq=k, t_s=t * (1.0 - drift), wall_s=0.0, q=Q0, qd=np.zeros(7),
+                           tau_applied=np.zeros(7), mode="ACTIVE", last_cmd_seq=-1)  # fmt: skip
+        t_m, fresher_by = node._measurement_instant(t, state)
+        lags.append(t - t_m)
+        fresher.append(fresher_by)
+    ages = np.arange(n) * period * drift
+    if drift > 0:  # slower plant: lag = drift accumulated since the first state
+        np.testing.assert_allclose(lags[1:], ages[1:], rtol=1e-6)
+        assert max(fresher) == 0.0
+    else:  # faster plant: every state the freshest yet, by drift × period
+        assert max(lags) == 0.0
+        np.testing.assert_allclose(fresher[1:], abs(drift) * period, rtol=1e-6)
+    assert max(lags) <= 0.0031 and node.stats.least_age_resets_s == [0.0]
+
+
 class ScriptedPresence:
     """A link's liveliness token, away over the given [start, end) intervals of the clock."""
 
