@@ -98,6 +98,7 @@ from teleop.control.interface import Controller, ControlOutput, check_output
 from teleop.control.reentry import ReentryReference, reentry_reference
 from teleop.errors import ConfigError, DecodeError, TeleopError
 from teleop.host import ThreadUsage
+from teleop.link.validate import finite, nonnegative
 from teleop.loop.lockstep import serve_lockstep, tick_count
 from teleop.loop.recorder import TraceRecorder
 from teleop.messages import (
@@ -144,10 +145,6 @@ slowed D̂'s convergence under load enough to make a paper-under demo exceed its
 A tick that merely computed longer than its period is not: its command's true send time is in
 the input history, so the replay models it exactly. Measured on the operator's own clock, so
 another host's clock skew does not enter."""
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -198,12 +195,11 @@ class OperatorLoopConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be finite and > 0")
-        after, limit = self.coast_after_periods, self.coast_limit_periods
-        if not (_is_real(after) and 1 < after < OVERLOAD_PERIODS):
+        after = finite("coast_after_periods", self.coast_after_periods)
+        if not 1 < after < OVERLOAD_PERIODS:
             why = f"must be > 1 and < {OVERLOAD_PERIODS:g} [periods] (a coast tick is no stall)"
             raise ConfigError("coast_after_periods", after, why)
-        if not (_is_real(limit) and np.isfinite(limit) and limit >= 0):
-            raise ConfigError("coast_limit_periods", limit, "must be finite and >= 0 [periods]")
+        nonnegative("coast_limit_periods", self.coast_limit_periods)
 
 
 @dataclass
@@ -480,11 +476,11 @@ class OperatorNode:
             self._least_age_s = np.inf
         x = np.concatenate((state.q, state.qd))
         meter = self.thread_meter
-        u0 = meter() if meter is not None else None  # read outside the compute time, as u1
+        u0 = meter() if meter is not None else None  # read outside the compute time, as the second
         c0 = self.stopwatch()
         out, ref_t = self._compute(t_s, x, adapt, state)
         cpu = self.stopwatch() - c0
-        own = meter().since(u0) if meter is not None and u0 is not None else None
+        own = None if u0 is None else meter().since(u0)  # u0: only with a meter
         self._last_tick_s = t_s
         check_output(out, cfg.label)
         sent_at = self._send(t_s, state, out, cpu, sent_at_s, ref_t, own)
